@@ -1,0 +1,51 @@
+# The two commands: `make demo` and `make test`. Both set up .venv, build the extension in
+# release mode and run; both are idempotent and need nothing installed by hand.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+DEMO_OUT ?= runs/demo
+
+.PHONY: demo test setup build rust-test rust-lint py-test lint bench clean
+
+demo: build
+	$(VENV)/bin/tactinsert demo --out $(DEMO_OUT)
+
+test: build rust-lint rust-test lint py-test
+
+# .venv with pip and maturin; the package's own dependencies come from pyproject.toml.
+$(VENV)/.stamp-venv:
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet "maturin>=1.7,<2"
+	touch $@
+
+setup: $(VENV)/.stamp-venv
+
+# Release build of tactinsert._native, installed in .venv with the runtime and test dependencies.
+build: setup
+	$(VENV)/bin/maturin develop --release --extras test --quiet 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠️' || true
+	$(PY) -c "import tactinsert._native"
+
+rust-lint:
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings
+
+rust-test:
+	cargo test --workspace
+
+lint: setup
+	$(VENV)/bin/ruff check python tests benches
+	$(VENV)/bin/ruff format --check python tests benches
+
+py-test: build
+	$(PY) -m pytest -q tests
+
+bench: build
+	cargo bench --workspace
+	for b in benches/bench_*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	cargo clean
+	rm -rf $(VENV) runs

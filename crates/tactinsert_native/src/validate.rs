@@ -1,0 +1,64 @@
+//! Input checks shared by all bindings: every failure names the argument and what was expected.
+
+#![allow(dead_code)]
+
+use numpy::{PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+/// Checks that `arr` has one of the allowed numbers of dimensions.
+pub fn ndim_in(name: &str, ndim: usize, allowed: &[usize]) -> PyResult<()> {
+    if allowed.contains(&ndim) {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}: expected an array with {} dimensions, got {ndim}",
+            allowed
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(" or ")
+        )))
+    }
+}
+
+/// Checks that an array is C-contiguous.
+pub fn c_contiguous<T: numpy::Element>(
+    name: &str,
+    arr: &PyReadonlyArrayDyn<'_, T>,
+) -> PyResult<()> {
+    if arr.is_c_contiguous() {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}: expected a C-contiguous array (use numpy.ascontiguousarray)"
+        )))
+    }
+}
+
+/// Checks that every value of a float slice is finite.
+pub fn finite(name: &str, values: &[f64]) -> PyResult<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(PyValueError::new_err(format!(
+            "{name}: expected finite values, found {} at flat index {i}",
+            values[i]
+        ))),
+    }
+}
+
+/// Checks that every value of an f32 slice is finite.
+pub fn finite_f32(name: &str, values: &[f32]) -> PyResult<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(PyValueError::new_err(format!(
+            "{name}: expected finite values, found {} at flat index {i}",
+            values[i]
+        ))),
+    }
+}
+
+/// Turns an error of a pure crate into a Python `ValueError`.
+pub fn value_error<E: std::fmt::Display>(e: E) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}

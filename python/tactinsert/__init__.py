@@ -1,0 +1,15 @@
+"""tactinsert: tactile RL for peg insertion, after Dong et al. (ICRA 2021).
+
+The hot paths (marker tracking, tactile sensor simulation) live in the Rust extension
+``tactinsert._native``; this package holds the MuJoCo scenes, the Gymnasium environment,
+the agents, training, evaluation and the command line.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("tactinsert")
+except PackageNotFoundError:  # running from a source tree without an install
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["__version__"]

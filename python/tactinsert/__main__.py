@@ -1,0 +1,5 @@
+import sys
+
+from tactinsert.cli import main
+
+sys.exit(main())

@@ -1,0 +1,49 @@
+"""The ``tactinsert`` command line: one subcommand per job, each in the module that owns it.
+
+Every subcommand module exposes ``add_parser(subparsers)`` that registers its parser and sets
+``func`` to a callable taking the parsed arguments and returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from tactinsert import __version__
+
+# Modules that own a subcommand, in the order ``tactinsert --help`` lists them.
+COMMAND_MODULES: tuple[str, ...] = ("tactinsert.commands.info",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tactinsert",
+        description="Tactile RL for peg insertion: simulate, track, train, evaluate.",
+    )
+    parser.add_argument("--version", action="version", version=f"tactinsert {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"tactinsert {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

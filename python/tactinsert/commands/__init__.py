@@ -1,0 +1,1 @@
+"""Subcommands of the ``tactinsert`` command line, one module each."""
