@@ -1,0 +1,36 @@
+"""Atomic writes leave the old file intact when writing fails half-way."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tactinsert import atomic_io
+
+
+def test_write_json_roundtrip_with_numpy(tmp_path):
+    p = tmp_path / "sub" / "r.json"
+    atomic_io.write_json(p, {"a": np.float32(1.5), "b": np.arange(3)})
+    assert json.loads(p.read_text()) == {"a": 1.5, "b": [0, 1, 2]}
+
+
+def test_failed_write_keeps_old_content_and_leaves_no_temp(tmp_path):
+    p = tmp_path / "ckpt.bin"
+    atomic_io.write_bytes(p, b"old")
+
+    def broken(f):
+        f.write(b"half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        atomic_io.write_with(p, broken)
+    assert p.read_bytes() == b"old"
+    assert [x.name for x in tmp_path.iterdir()] == ["ckpt.bin"]
+
+
+def test_bad_mode_rejected(tmp_path):
+    with pytest.raises(ValueError, match="mode"):
+        with atomic_io.atomic_open(tmp_path / "x", "a"):
+            pass
