@@ -25,7 +25,7 @@ setup: $(VENV)/.stamp-venv
 
 # Release build of tactinsert._native, installed in .venv with the runtime and test dependencies.
 build: setup
-	$(VENV)/bin/maturin develop --release --extras test --quiet 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠️' || true
+	$(VENV)/bin/maturin develop --release --extras test
 	$(PY) -c "import tactinsert._native"
 
 rust-lint:
