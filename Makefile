@@ -10,7 +10,7 @@ DEMO_OUT ?= runs/demo
 .PHONY: demo test setup build rust-test rust-lint py-test lint bench clean
 
 demo: build
-	$(VENV)/bin/tactinsert demo --out $(DEMO_OUT)
+	$(VENV)/bin/tactinsert reproduce --quick --out $(DEMO_OUT)
 
 test: build rust-lint rust-test lint py-test
 

@@ -13,3 +13,13 @@ except PackageNotFoundError:  # running from a source tree without an install
     __version__ = "0.0.0+unknown"
 
 __all__ = ["__version__"]
+
+# The Gymnasium env, by a string entry point so that importing tactinsert stays cheap.
+try:
+    from gymnasium.envs.registration import register as _register
+    from gymnasium.envs.registration import registry as _registry
+
+    if "tactinsert/Insertion-v0" not in _registry:
+        _register(id="tactinsert/Insertion-v0", entry_point="tactinsert.env:InsertionEnv")
+except ImportError:  # pragma: no cover - gymnasium is a dependency
+    pass

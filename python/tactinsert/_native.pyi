@@ -7,3 +7,134 @@ def num_threads() -> int:
 
 def versions() -> list[tuple[str, str]]:
     """(crate, version) of the native module and its pure crates."""
+
+# --- marker_track -------------------------------------------------------------------------
+# Marker detection, tracking, flow and slip detection (crate marker_track). Frames are uint8
+# (H, W, 3) RGB or (H, W) grayscale, C-contiguous, each side 16..8192 px. ``config`` is a dict
+# of TrackerConfig fields (tactinsert.tracking.TrackerConfig.to_native()).
+
+from typing import Any as _Any  # noqa: E402, I001
+
+import numpy as _np  # noqa: E402
+
+class MarkerTrackerCore:
+    """A marker tracker built from a reference (no-contact) frame."""
+
+    @staticmethod
+    def from_reference(
+        frame: _np.ndarray, config: dict[str, _Any] | None = None
+    ) -> MarkerTrackerCore: ...
+    @property
+    def reference_positions(self) -> _np.ndarray:
+        """(M, 2) float32 subpixel positions (x, y), pixels."""
+    @property
+    def rows(self) -> _np.ndarray:
+        """(M,) int32 grid row, -1 where unknown."""
+    @property
+    def cols(self) -> _np.ndarray:
+        """(M,) int32 grid column, -1 where unknown."""
+    @property
+    def spacing(self) -> float: ...
+    @property
+    def half_size(self) -> tuple[float, float]: ...
+    @property
+    def merged_pairs(self) -> int: ...
+    @property
+    def n_markers(self) -> int: ...
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """(H, W) of the frames this tracker accepts."""
+    @property
+    def channels(self) -> int: ...
+    @property
+    def window(self) -> tuple[int, int]:
+        """Half sizes (x, y) of the search window, pixels."""
+    def track(self, frames: _np.ndarray) -> dict[str, _np.ndarray]:
+        """Tracks (F, H, W, 3) or (F, H, W) uint8; keys: positions, tracked, displacement,
+        flow, contact, slip, deviating, residual, stick, rotation_deg, mean_shift, divergence."""
+
+def track_acquisition(
+    frames: _np.ndarray, trackers: list[MarkerTrackerCore]
+) -> list[dict[str, _np.ndarray]]:
+    """Tracks (F, S, H, W, 3) uint8 with one tracker per sensor, in parallel, GIL released."""
+
+def detect_markers(frame: _np.ndarray, config: dict[str, _Any] | None = None) -> dict[str, _Any]:
+    """Markers of one frame: positions (N, 2) float32, area (N,) uint32, dots (N,) uint8,
+    border (N,) bool, spacing float, half_size (hx, hy), merged_pairs int."""
+
+def synth_frame(
+    positions: _np.ndarray,
+    width: int = 640,
+    height: int = 480,
+    spacing: float = 32.0,
+    dot_radius: float = 3.5,
+    double_gap: float | None = 8.0,
+    noise: float = 2.0,
+    colored: bool = True,
+    seed: int = 1,
+) -> _np.ndarray:
+    """A synthetic GelSlim-like (H, W, 3) uint8 frame with markers at positions (N, 2) float64."""
+
+def synth_lattice(width: int = 640, height: int = 480, spacing: float = 32.0) -> _np.ndarray:
+    """The regular (N, 2) float64 marker lattice synth_frame uses by default."""
+
+# --- end marker_track ---------------------------------------------------------------------
+
+# --- contact_sim --------------------------------------------------------------------------
+# The GelSlim sensor model (crate contact_sim); the Python API is tactinsert.sensor_model and
+# tactinsert.objects. Lengths in metres; poses [x, y, z, qw, qx, qy, qz] of the object in the
+# pad frame, float64, C-contiguous; outputs are preallocated C-contiguous arrays.
+
+def object_catalogue() -> list[dict[str, _Any]]:
+    """Every catalogue object: name, kind, novel, width, depth, height, grasp_height, texture,
+    texture_amplitude, chamfer, corner_radius (metres)."""
+
+def object_footprint(name: str, offset: float = 0.0, n: int = 64) -> _np.ndarray:
+    """(K, 2) float64 convex outline, counter-clockwise, grown by ``offset``."""
+
+def object_mesh(name: str, segments: int = 128) -> tuple[_np.ndarray, _np.ndarray]:
+    """(N, 3) float64 vertices and (M, 3) int32 outward triangles of the closed convex mesh."""
+
+def default_sensor_config() -> dict[str, _Any]:
+    """The Rust defaults of every SensorConfig field (flat keys, as GelSlimRenderer takes)."""
+
+class GelSlimRenderer:
+    """Renderer of one sensor config: background, noise tile and marker sprites precomputed."""
+
+    def __init__(self, config: dict[str, _Any] | None = None, seed: int = 0) -> None: ...
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(H, W)."""
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the depth / contact-mask grid."""
+    @property
+    def shear_grid_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the shear grid."""
+    @property
+    def n_markers(self) -> int: ...
+    def reference_markers(self) -> _np.ndarray:
+        """(M, 2) float32 rest positions of the markers, pixels."""
+    def background(self) -> _np.ndarray:
+        """(H, W, 3) uint8 lit background without markers or noise."""
+    def reference_frame(self, frame_key: int, out: _np.ndarray) -> None:
+        """Writes the no-contact frame into ``out`` (H, W, 3) uint8."""
+    def render(
+        self,
+        object: str,
+        poses: _np.ndarray,
+        grasp_poses: _np.ndarray,
+        key_base: int,
+        rgb_out: _np.ndarray,
+        markers_out: _np.ndarray,
+        stats_out: _np.ndarray,
+        depth_out: _np.ndarray | None = None,
+        mask_out: _np.ndarray | None = None,
+        shear_out: _np.ndarray | None = None,
+        parallel: bool = True,
+    ) -> None:
+        """Renders F x P frames (poses (F, P, 7), grasp_poses (P, 7)) into rgb_out
+        (F, P, H, W, 3) uint8, markers_out (F, P, M, 2) float32, stats_out (F, P, 8) float64
+        [contact, area, centroid_x, centroid_y, max_depth, normal_force, slip_fraction, slip],
+        and optionally depth_out / mask_out (F, P, gh, gw) float32 / uint8 and shear_out
+        (F, P, sh, sw, 2) float32 px; GIL released. ValueError / TypeError name the argument."""

@@ -1,3 +1,45 @@
+//! Marker detection, tracking, flow and slip detection for GelSlim-style tactile frames.
+//!
+//! The pipeline, as data:
+//! 1. [`detect::detect`] finds the dark printed markers of one frame (any size from 16x16 up,
+//!    u8 grayscale or RGB): illumination is normalised by a coarse upper-envelope background,
+//!    dark pixels are grouped into connected components with intensity-weighted centroids, and
+//!    GelSlim 3.0 double dots are merged into one marker.
+//! 2. [`Tracker::from_reference`] turns a no-contact frame into a [`MarkerSet`] with grid rows
+//!    and columns ([`grid`]), neighbour lists, and interpolation weights for the dense flow.
+//! 3. [`Tracker::track`] follows every reference marker through a sequence without scanning the
+//!    whole frame: each marker is searched in a small window around its predicted position (its
+//!    previous position plus the median motion of its grid neighbours, the GelSight
+//!    neighbour-consistency idea), refined by a background-normalised dark-weighted centroid, and
+//!    flagged lost when it leaves the view, loses its dark mass, or disagrees with its neighbours.
+//! 4. [`flow`] resamples displacements on a regular grid and computes per-frame summaries
+//!    (mean shift, rotation from a 2D Kabsch fit, divergence from an affine fit).
+//! 5. [`slip`] decides contact and slip after Dong et al. (2019): rigid fit of the moving
+//!    markers, count of markers deviating from it.
+//! 6. [`batch::track_acquisition`] runs a whole acquisition (frames x sensors) in parallel.
+//!
+//! [`synth`] renders synthetic frames with known marker positions for tests and benches.
+
+pub mod batch;
+pub mod config;
+pub mod detect;
+pub mod error;
+pub mod flow;
+pub mod frame;
+pub mod grid;
+pub mod knn;
+pub mod slip;
+pub mod synth;
+pub mod track;
+
+pub use batch::track_acquisition;
+pub use config::TrackerConfig;
+pub use detect::{detect, Blob, Detection};
+pub use error::TrackError;
+pub use frame::Frame;
+pub use track::{MarkerSet, TrackOutput, Tracker};
+
+/// Version of this crate.
 pub fn version() -> &'static str {
     env!("CARGO_PKG_VERSION")
 }

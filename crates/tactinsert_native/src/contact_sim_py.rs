@@ -1,7 +1,508 @@
 //! Bindings of `contact_sim`: conversion and validation only.
 
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray2};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use contact_sim::geometry::pose_from_array;
+use contact_sim::objects;
+use contact_sim::{FrameOut, FrameStats, MarkerStyle, Renderer, SensorConfig};
+use numpy::{PyArray1, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::exceptions::PyTypeError;
+
+use crate::validate;
+
+fn lookup(name: &str) -> PyResult<objects::ObjectSpec> {
+    objects::get_object(name).map_err(|e| PyValueError::new_err(format!("name: {e}")))
+}
+
+/// The catalogue as a list of dicts (lengths in metres), training objects first.
+#[pyfunction]
+fn object_catalogue<'py>(py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let mut out = Vec::new();
+    for o in objects::catalogue() {
+        let d = PyDict::new(py);
+        d.set_item("name", o.name)?;
+        d.set_item("kind", o.kind)?;
+        d.set_item("novel", o.novel)?;
+        d.set_item("width", o.width)?;
+        d.set_item("depth", o.depth)?;
+        d.set_item("height", o.height)?;
+        d.set_item("grasp_height", o.grasp_height)?;
+        d.set_item("texture", o.texture.name())?;
+        d.set_item("texture_amplitude", o.texture_amplitude)?;
+        d.set_item("chamfer", o.chamfer)?;
+        d.set_item("corner_radius", o.corner_radius)?;
+        out.push(d);
+    }
+    Ok(out)
+}
+
+/// Convex footprint outline (K, 2) of `name`, grown by `offset` metres, counter-clockwise.
+#[pyfunction]
+#[pyo3(signature = (name, offset=0.0, n=64))]
+fn object_footprint<'py>(
+    py: Python<'py>,
+    name: &str,
+    offset: f64,
+    n: i64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let o = lookup(name)?;
+    if !offset.is_finite() {
+        return Err(PyValueError::new_err(format!(
+            "offset: expected a finite value, got {offset}"
+        )));
+    }
+    // Shrinking is exact down to the smallest radius of curvature of the outline.
+    let min_offset = match o.core {
+        objects::Core::Ellipse { a, b } => -(a.min(b).powi(2) / a.max(b)),
+        _ => -o.corner_radius.max(0.0),
+    };
+    if offset < min_offset - 1e-12 {
+        return Err(PyValueError::new_err(format!(
+            "offset: must be >= {min_offset} for {name} (minus its corner radius), got {offset}"
+        )));
+    }
+    if !(8..=100_000).contains(&n) {
+        return Err(PyValueError::new_err(format!(
+            "n: expected 8 <= n <= 100000, got {n}"
+        )));
+    }
+    let f = o.footprint(offset, n as usize);
+    let flat: Vec<f64> = f.iter().flat_map(|p| [p[0], p[1]]).collect();
+    let a = Array2::from_shape_vec((f.len(), 2), flat)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py))
+}
+
+type MeshArrays<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<i32>>);
+
+/// Closed convex triangle mesh of `name`: vertices (N, 3) float64 m, faces (M, 3) int32.
+#[pyfunction]
+#[pyo3(signature = (name, segments=128))]
+fn object_mesh<'py>(py: Python<'py>, name: &str, segments: i64) -> PyResult<MeshArrays<'py>> {
+    let o = lookup(name)?;
+    if !(8..=4096).contains(&segments) {
+        return Err(PyValueError::new_err(format!(
+            "segments: expected 8 <= segments <= 4096, got {segments}"
+        )));
+    }
+    let (v, f) = o.mesh_with(segments as usize);
+    let vflat: Vec<f64> = v.iter().flat_map(|p| *p).collect();
+    let fflat: Vec<i32> = f.iter().flat_map(|t| t.map(|i| i as i32)).collect();
+    let va = Array2::from_shape_vec((v.len(), 3), vflat)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let fa = Array2::from_shape_vec((f.len(), 3), fflat)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok((va.into_pyarray(py), fa.into_pyarray(py)))
+}
+
+fn get_f64(key: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    v.extract::<f64>()
+        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected a number")))
+}
+
+fn get_usize(key: &str, v: &Bound<'_, PyAny>) -> PyResult<usize> {
+    v.extract::<usize>()
+        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected a non-negative int")))
+}
+
+fn get3(key: &str, v: &Bound<'_, PyAny>) -> PyResult<[f64; 3]> {
+    let t: Vec<f64> = v
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected 3 numbers")))?;
+    t.try_into()
+        .map_err(|_| PyValueError::new_err(format!("config[{key:?}]: expected 3 numbers")))
+}
+
+/// Builds the Rust config from a dict of overrides (unknown keys are an error).
+fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
+    let mut c = SensorConfig::default();
+    for (k, v) in d.iter() {
+        let key: String = k
+            .extract()
+            .map_err(|_| PyTypeError::new_err("config: keys must be str"))?;
+        match key.as_str() {
+            "image_width" => c.image_width = get_usize(&key, &v)?,
+            "image_height" => c.image_height = get_usize(&key, &v)?,
+            "pad_width" => c.pad_width = get_f64(&key, &v)?,
+            "pad_height" => c.pad_height = get_f64(&key, &v)?,
+            "gel_thickness" => c.gel_thickness = get_f64(&key, &v)?,
+            "pad_curvature_radius" => c.pad_curvature_radius = get_f64(&key, &v)?,
+            "grid_step" => c.grid_step = get_usize(&key, &v)?,
+            "shear_step" => c.shear_step = get_usize(&key, &v)?,
+            "marker_pitch" => c.marker_pitch = get_f64(&key, &v)?,
+            "marker_style" => {
+                let s: String = v.extract().map_err(|_| {
+                    PyTypeError::new_err("config[\"marker_style\"]: expected 'double' or 'single'")
+                })?;
+                c.marker_style = match s.as_str() {
+                    "double" => MarkerStyle::Double,
+                    "single" => MarkerStyle::Single,
+                    _ => {
+                        return Err(PyValueError::new_err(format!(
+                            "config[\"marker_style\"]: expected 'double' or 'single', got {s:?}"
+                        )))
+                    }
+                }
+            }
+            "marker_dot_radius" => c.marker_dot_radius = get_f64(&key, &v)?,
+            "marker_dot_spacing" => c.marker_dot_spacing = get_f64(&key, &v)?,
+            "marker_edge" => c.marker_edge = get_f64(&key, &v)?,
+            "marker_darkness" => c.marker_darkness = get_f64(&key, &v)?,
+            "light_colors" => {
+                let rows: Vec<Bound<'_, PyAny>> = v.extract().map_err(|_| {
+                    PyTypeError::new_err("config[\"light_colors\"]: expected 3 RGB triples")
+                })?;
+                if rows.len() != 3 {
+                    return Err(PyValueError::new_err(
+                        "config[\"light_colors\"]: expected 3 RGB triples",
+                    ));
+                }
+                for (l, r) in rows.iter().enumerate() {
+                    c.light_colors[l] = get3(&key, r)?;
+                }
+            }
+            "light_gains" => c.light_gains = get3(&key, &v)?,
+            "light_azimuth_deg" => c.light_azimuth_deg = get3(&key, &v)?,
+            "light_elevation_deg" => c.light_elevation_deg = get_f64(&key, &v)?,
+            "light_spread" => c.light_spread = get_f64(&key, &v)?,
+            "light_distance" => c.light_distance = get_f64(&key, &v)?,
+            "ambient" => c.ambient = get3(&key, &v)?,
+            "vignette" => c.vignette = get_f64(&key, &v)?,
+            "noise_std" => c.noise_std = get_f64(&key, &v)?,
+            "gel_blur" => c.gel_blur = get_f64(&key, &v)?,
+            "shading_gain" => c.shading_gain = get_f64(&key, &v)?,
+            "shading_limit" => c.shading_limit = get_f64(&key, &v)?,
+            "texture_gain" => c.texture_gain = get_f64(&key, &v)?,
+            "friction" => c.friction = get_f64(&key, &v)?,
+            "gel_modulus" => c.gel_modulus = get_f64(&key, &v)?,
+            "stiffness_ratio" => c.stiffness_ratio = get_f64(&key, &v)?,
+            "shear_decay" => c.shear_decay = get_f64(&key, &v)?,
+            "dilation_sigma" => c.dilation_sigma = get_f64(&key, &v)?,
+            "dilation_gain" => c.dilation_gain = get_f64(&key, &v)?,
+            "slip_area_fraction" => c.slip_area_fraction = get_f64(&key, &v)?,
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "config: unknown key {key:?}"
+                )))
+            }
+        }
+    }
+    c.validate()
+        .map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
+    Ok(c)
+}
+
+/// The Rust defaults of every sensor parameter, as a dict (the Python dataclass mirrors it).
+#[pyfunction]
+fn default_sensor_config<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    let c = SensorConfig::default();
+    let d = PyDict::new(py);
+    d.set_item("image_width", c.image_width)?;
+    d.set_item("image_height", c.image_height)?;
+    d.set_item("pad_width", c.pad_width)?;
+    d.set_item("pad_height", c.pad_height)?;
+    d.set_item("gel_thickness", c.gel_thickness)?;
+    d.set_item("pad_curvature_radius", c.pad_curvature_radius)?;
+    d.set_item("grid_step", c.grid_step)?;
+    d.set_item("shear_step", c.shear_step)?;
+    d.set_item("marker_pitch", c.marker_pitch)?;
+    d.set_item(
+        "marker_style",
+        match c.marker_style {
+            MarkerStyle::Double => "double",
+            MarkerStyle::Single => "single",
+        },
+    )?;
+    d.set_item("marker_dot_radius", c.marker_dot_radius)?;
+    d.set_item("marker_dot_spacing", c.marker_dot_spacing)?;
+    d.set_item("marker_edge", c.marker_edge)?;
+    d.set_item("marker_darkness", c.marker_darkness)?;
+    d.set_item("light_colors", c.light_colors.map(|r| r.to_vec()).to_vec())?;
+    d.set_item("light_gains", c.light_gains.to_vec())?;
+    d.set_item("light_azimuth_deg", c.light_azimuth_deg.to_vec())?;
+    d.set_item("light_elevation_deg", c.light_elevation_deg)?;
+    d.set_item("light_spread", c.light_spread)?;
+    d.set_item("light_distance", c.light_distance)?;
+    d.set_item("ambient", c.ambient.to_vec())?;
+    d.set_item("vignette", c.vignette)?;
+    d.set_item("noise_std", c.noise_std)?;
+    d.set_item("gel_blur", c.gel_blur)?;
+    d.set_item("shading_gain", c.shading_gain)?;
+    d.set_item("shading_limit", c.shading_limit)?;
+    d.set_item("texture_gain", c.texture_gain)?;
+    d.set_item("friction", c.friction)?;
+    d.set_item("gel_modulus", c.gel_modulus)?;
+    d.set_item("stiffness_ratio", c.stiffness_ratio)?;
+    d.set_item("shear_decay", c.shear_decay)?;
+    d.set_item("dilation_sigma", c.dilation_sigma)?;
+    d.set_item("dilation_gain", c.dilation_gain)?;
+    d.set_item("slip_area_fraction", c.slip_area_fraction)?;
+    Ok(d)
+}
+
+/// Reads a C-contiguous float64 pose array of shape `expected` and checks it is finite.
+fn poses_from<'py>(
+    name: &str,
+    obj: &Bound<'py, PyAny>,
+    expected: &[Option<usize>],
+) -> PyResult<(Vec<contact_sim::Pose>, Vec<usize>)> {
+    let a = validate::array_of::<f64>(name, "float64", obj)?;
+    let shape = a.shape().to_vec();
+    validate::shape_is(name, &shape, expected)?;
+    let r = a.readonly();
+    validate::c_contiguous(name, &r)?;
+    let flat = r.as_slice().map_err(validate::value_error)?;
+    validate::finite(name, flat)?;
+    let poses = flat
+        .chunks_exact(7)
+        .enumerate()
+        .map(|(i, c)| {
+            pose_from_array(c).map_err(|e| PyValueError::new_err(format!("{name}[{i}]: {e}")))
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok((poses, shape))
+}
+
+/// A writable, C-contiguous output array of the given shape.
+fn out_array<'py, T: numpy::Element>(
+    name: &str,
+    dtype: &str,
+    obj: &Bound<'py, PyAny>,
+    expected: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let a = validate::array_of::<T>(name, dtype, obj)?;
+    let want: Vec<Option<usize>> = expected.iter().map(|&e| Some(e)).collect();
+    validate::shape_is(name, a.shape(), &want)?;
+    if !a.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a C-contiguous array (use numpy.ascontiguousarray)"
+        )));
+    }
+    Ok(a)
+}
+
+/// The GelSlim renderer of one sensor config (precomputes background, noise and sprites).
+#[pyclass(name = "GelSlimRenderer", module = "tactinsert._native", frozen)]
+struct PyRenderer {
+    inner: Renderer,
+}
+
+#[pymethods]
+impl PyRenderer {
+    #[new]
+    #[pyo3(signature = (config=None, seed=0))]
+    fn new(config: Option<&Bound<'_, PyDict>>, seed: u64) -> PyResult<Self> {
+        let cfg = match config {
+            Some(d) => config_from_dict(d)?,
+            None => SensorConfig::default(),
+        };
+        let inner =
+            Renderer::new(cfg, seed).map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
+        Ok(PyRenderer { inner })
+    }
+
+    /// (height, width) of the frames.
+    #[getter]
+    fn image_size(&self) -> (usize, usize) {
+        (self.inner.cfg.image_height, self.inner.cfg.image_width)
+    }
+
+    /// (rows, cols) of the depth/mask grid and of the shear grid.
+    #[getter]
+    fn grid_shape(&self) -> (usize, usize) {
+        (self.inner.grid.ny, self.inner.grid.nx)
+    }
+
+    #[getter]
+    fn shear_grid_shape(&self) -> (usize, usize) {
+        (self.inner.sgrid.ny, self.inner.sgrid.nx)
+    }
+
+    #[getter]
+    fn n_markers(&self) -> usize {
+        self.inner.n_markers()
+    }
+
+    /// Reference marker positions (M, 2) float32 pixels (x = column, y = row).
+    fn reference_markers<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let flat: Vec<f32> = self.inner.ref_markers_px.iter().flat_map(|p| *p).collect();
+        let a = Array2::from_shape_vec((self.inner.n_markers(), 2), flat)
+            .map_err(validate::value_error)?;
+        Ok(a.into_pyarray(py))
+    }
+
+    /// The lit, vignetted background without markers or noise, (H, W, 3) uint8.
+    fn background<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let (h, w) = self.image_size();
+        let a = PyArray1::from_slice(py, self.inner.background());
+        a.reshape([h, w, 3])
+    }
+
+    /// Renders the no-contact frame with the noise of `frame_key` into `out` (H, W, 3) uint8.
+    fn reference_frame(
+        &self,
+        py: Python<'_>,
+        frame_key: u64,
+        out: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let (h, w) = self.image_size();
+        let a = out_array::<u8>("out", "uint8", out, &[h, w, 3])?;
+        let mut rw = a
+            .try_readwrite()
+            .map_err(|e| PyValueError::new_err(format!("out: {e}")))?;
+        let buf = rw.as_slice_mut().map_err(validate::value_error)?;
+        py.detach(|| self.inner.reference_frame(frame_key, buf));
+        Ok(())
+    }
+
+    /// Renders F x P frames of `object` into preallocated arrays, the GIL released.
+    ///
+    /// poses (F, P, 7) float64, grasp_poses (P, 7) float64, rgb_out (F, P, H, W, 3) uint8,
+    /// markers_out (F, P, M, 2) float32, stats_out (F, P, 8) float64 = [contact, area,
+    /// centroid_x, centroid_y, max_depth, normal_force, slip_fraction, slip]; optional
+    /// depth_out (F, P, gh, gw) float32, mask_out (F, P, gh, gw) uint8,
+    /// shear_out (F, P, sh, sw, 2) float32. Frame (f, p) uses noise key `key_base + f * P + p`.
+    #[pyo3(signature = (object, poses, grasp_poses, key_base, rgb_out, markers_out, stats_out,
+                        depth_out=None, mask_out=None, shear_out=None, parallel=true))]
+    #[allow(clippy::too_many_arguments)]
+    fn render(
+        &self,
+        py: Python<'_>,
+        object: &str,
+        poses: &Bound<'_, PyAny>,
+        grasp_poses: &Bound<'_, PyAny>,
+        key_base: u64,
+        rgb_out: &Bound<'_, PyAny>,
+        markers_out: &Bound<'_, PyAny>,
+        stats_out: &Bound<'_, PyAny>,
+        depth_out: Option<&Bound<'_, PyAny>>,
+        mask_out: Option<&Bound<'_, PyAny>>,
+        shear_out: Option<&Bound<'_, PyAny>>,
+        parallel: bool,
+    ) -> PyResult<()> {
+        let r = &self.inner;
+        let obj = r
+            .object_index(object)
+            .map_err(|e| PyValueError::new_err(format!("object: {e}")))?;
+        let (pose_v, shape) = poses_from("poses", poses, &[None, None, Some(7)])?;
+        let (f, p) = (shape[0], shape[1]);
+        if p == 0 {
+            return Err(PyValueError::new_err(
+                "poses: expected at least one pad (P >= 1)",
+            ));
+        }
+        let (grasp_v, _) = poses_from("grasp_poses", grasp_poses, &[Some(p), Some(7)])?;
+        let (h, w) = self.image_size();
+        let (gh, gw) = self.grid_shape();
+        let (sh, sw) = self.shear_grid_shape();
+        let m = r.n_markers();
+        let rgb_a = out_array::<u8>("rgb_out", "uint8", rgb_out, &[f, p, h, w, 3])?;
+        let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
+        let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
+        let d_a = depth_out
+            .map(|o| out_array::<f32>("depth_out", "float32", o, &[f, p, gh, gw]))
+            .transpose()?;
+        let m_a = mask_out
+            .map(|o| out_array::<u8>("mask_out", "uint8", o, &[f, p, gh, gw]))
+            .transpose()?;
+        let s_a = shear_out
+            .map(|o| out_array::<f32>("shear_out", "float32", o, &[f, p, sh, sw, 2]))
+            .transpose()?;
+        let borrow = |name: &str, e: numpy::BorrowError| {
+            PyValueError::new_err(format!(
+                "{name}: {e} (arrays must be distinct and writeable)"
+            ))
+        };
+        let mut rgb_rw = rgb_a.try_readwrite().map_err(|e| borrow("rgb_out", e))?;
+        let mut mk_rw = mk_a.try_readwrite().map_err(|e| borrow("markers_out", e))?;
+        let mut st_rw = st_a.try_readwrite().map_err(|e| borrow("stats_out", e))?;
+        let mut d_rw = d_a
+            .as_ref()
+            .map(|a| a.try_readwrite().map_err(|e| borrow("depth_out", e)))
+            .transpose()?;
+        let mut m_rw = m_a
+            .as_ref()
+            .map(|a| a.try_readwrite().map_err(|e| borrow("mask_out", e)))
+            .transpose()?;
+        let mut s_rw = s_a
+            .as_ref()
+            .map(|a| a.try_readwrite().map_err(|e| borrow("shear_out", e)))
+            .transpose()?;
+        let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
+        let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
+        let st = st_rw.as_slice_mut().map_err(validate::value_error)?;
+        let n = f * p;
+        let mut dd: Vec<Option<&mut [f32]>> = match d_rw.as_mut() {
+            Some(a) => a
+                .as_slice_mut()
+                .map_err(validate::value_error)?
+                .chunks_mut(gh * gw)
+                .map(Some)
+                .collect(),
+            None => (0..n).map(|_| None).collect(),
+        };
+        let mut mm: Vec<Option<&mut [u8]>> = match m_rw.as_mut() {
+            Some(a) => a
+                .as_slice_mut()
+                .map_err(validate::value_error)?
+                .chunks_mut(gh * gw)
+                .map(Some)
+                .collect(),
+            None => (0..n).map(|_| None).collect(),
+        };
+        let mut ss: Vec<Option<&mut [f32]>> = match s_rw.as_mut() {
+            Some(a) => a
+                .as_slice_mut()
+                .map_err(validate::value_error)?
+                .chunks_mut(sh * sw * 2)
+                .map(Some)
+                .collect(),
+            None => (0..n).map(|_| None).collect(),
+        };
+        if n == 0 {
+            return Ok(());
+        }
+        let outs: Vec<FrameOut<'_>> = rgb
+            .chunks_mut(h * w * 3)
+            .zip(mk.chunks_mut(m * 2))
+            .zip(dd.drain(..))
+            .zip(mm.drain(..))
+            .zip(ss.drain(..))
+            .map(|((((rgb, markers), depth), mask), shear)| FrameOut {
+                rgb,
+                markers,
+                depth,
+                mask,
+                shear,
+            })
+            .collect();
+        let mut stats = vec![FrameStats::default(); n];
+        py.detach(|| r.render_batch(obj, &pose_v, &grasp_v, key_base, outs, &mut stats, parallel));
+        for (row, s) in st.chunks_mut(8).zip(&stats) {
+            row.copy_from_slice(&[
+                s.contact as u8 as f64,
+                s.area,
+                s.centroid[0],
+                s.centroid[1],
+                s.max_depth,
+                s.normal_force,
+                s.slip_fraction,
+                s.slip as u8 as f64,
+            ]);
+        }
+        Ok(())
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyRenderer>()?;
+    m.add_function(wrap_pyfunction!(default_sensor_config, m)?)?;
+    m.add_function(wrap_pyfunction!(object_catalogue, m)?)?;
+    m.add_function(wrap_pyfunction!(object_footprint, m)?)?;
+    m.add_function(wrap_pyfunction!(object_mesh, m)?)?;
     Ok(())
 }

@@ -1,7 +1,502 @@
 //! Bindings of `marker_track`: conversion and validation only.
 
+use marker_track::synth::SynthConfig;
+use marker_track::{Frame, TrackOutput, Tracker, TrackerConfig};
+use numpy::{
+    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use crate::validate;
+
+/// Checks that `obj` is a C-contiguous uint8 array with one of the allowed ndims, no empty axis,
+/// and returns it.
+fn u8_array<'py>(
+    name: &str,
+    obj: &Bound<'py, PyAny>,
+    allowed: &[usize],
+    what: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, u8>> {
+    let py = obj.py();
+    let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name}: expected a numpy.ndarray of dtype uint8 shaped {what}, got {}",
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_else(|_| "?".into())
+        ))
+    })?;
+    if !arr.dtype().is_equiv_to(&numpy::dtype::<u8>(py)) {
+        return Err(PyTypeError::new_err(format!(
+            "{name}: expected dtype uint8, got {}",
+            arr.dtype()
+        )));
+    }
+    validate::ndim_in(name, arr.ndim(), allowed)?;
+    if arr.shape().contains(&0) {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a non-empty array shaped {what}, got shape {:?}",
+            arr.shape()
+        )));
+    }
+    let ro: PyReadonlyArrayDyn<'py, u8> = obj.extract()?;
+    validate::c_contiguous(name, &ro)?;
+    Ok(ro)
+}
+
+/// Splits the trailing image axes of `shape` into (height, width, channels), given the number of
+/// leading (sequence) axes; the channel axis is optional (grayscale).
+fn image_dims(name: &str, shape: &[usize], lead: usize) -> PyResult<(usize, usize, usize)> {
+    let img = &shape[lead..];
+    let (h, w, c) = match img.len() {
+        2 => (img[0], img[1], 1),
+        3 => (img[0], img[1], img[2]),
+        _ => unreachable!("ndim checked before"),
+    };
+    if c != 3 && c != 1 {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected 3 colour channels (RGB) or none (grayscale), got {c} channels in \
+             shape {shape:?}"
+        )));
+    }
+    if h < marker_track::frame::MIN_SIDE || w < marker_track::frame::MIN_SIDE {
+        return Err(PyValueError::new_err(format!(
+            "{name}: frames of {w}x{h} pixels are too small, each side must be at least {}",
+            marker_track::frame::MIN_SIDE
+        )));
+    }
+    if h > marker_track::frame::MAX_SIDE || w > marker_track::frame::MAX_SIDE {
+        return Err(PyValueError::new_err(format!(
+            "{name}: frames of {w}x{h} pixels are too large, each side must be at most {}",
+            marker_track::frame::MAX_SIDE
+        )));
+    }
+    Ok((h, w, c))
+}
+
+fn get_f32(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f32> {
+    let x: f64 = v
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("config.{name}: expected a number")))?;
+    if !x.is_finite() {
+        return Err(PyValueError::new_err(format!(
+            "config.{name}: expected a finite number, got {x}"
+        )));
+    }
+    Ok(x as f32)
+}
+
+fn get_usize(name: &str, v: &Bound<'_, PyAny>) -> PyResult<usize> {
+    v.extract::<usize>().map_err(|_| {
+        PyTypeError::new_err(format!("config.{name}: expected a non-negative integer"))
+    })
+}
+
+const CONFIG_KEYS: &[&str] = &[
+    "dark_threshold",
+    "min_area",
+    "background_block",
+    "spacing",
+    "marker_half_size",
+    "double_dots",
+    "search_margin",
+    "lost_mass_fraction",
+    "max_neighbor_deviation",
+    "max_iterations",
+    "flow_grid",
+    "flow_neighbors",
+    "contact_threshold_px",
+    "active_threshold_px",
+    "slip_residual_px",
+    "slip_count",
+    "slip_since_first",
+];
+
+/// Builds a `TrackerConfig` from a dict of its fields (missing keys keep their defaults).
+fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig> {
+    let mut c = TrackerConfig::default();
+    let Some(d) = config else { return Ok(c) };
+    for (k, v) in d.iter() {
+        let key: String = k
+            .extract()
+            .map_err(|_| PyTypeError::new_err("config: keys must be strings"))?;
+        let none = v.is_none();
+        match key.as_str() {
+            "dark_threshold" => c.dark_threshold = get_f32(&key, &v)?,
+            "min_area" => c.min_area = get_usize(&key, &v)?,
+            "background_block" => c.background_block = get_usize(&key, &v)?,
+            "spacing" => c.spacing = if none { None } else { Some(get_f32(&key, &v)?) },
+            "marker_half_size" => {
+                c.marker_half_size = if none {
+                    None
+                } else {
+                    let (a, b): (f64, f64) = v.extract().map_err(|_| {
+                        PyTypeError::new_err("config.marker_half_size: expected (hx, hy) or None")
+                    })?;
+                    Some((a as f32, b as f32))
+                }
+            }
+            "double_dots" => {
+                c.double_dots = if none {
+                    None
+                } else {
+                    Some(v.extract::<bool>().map_err(|_| {
+                        PyTypeError::new_err("config.double_dots: expected True, False or None")
+                    })?)
+                }
+            }
+            "search_margin" => c.search_margin = if none { None } else { Some(get_f32(&key, &v)?) },
+            "lost_mass_fraction" => c.lost_mass_fraction = get_f32(&key, &v)?,
+            "max_neighbor_deviation" => c.max_neighbor_deviation = get_f32(&key, &v)?,
+            "max_iterations" => c.max_iterations = get_usize(&key, &v)?,
+            "flow_grid" => {
+                c.flow_grid = v.extract::<(usize, usize)>().map_err(|_| {
+                    PyTypeError::new_err("config.flow_grid: expected (rows, cols) of integers")
+                })?
+            }
+            "flow_neighbors" => c.flow_neighbors = get_usize(&key, &v)?,
+            "contact_threshold_px" => c.contact_threshold_px = get_f32(&key, &v)?,
+            "active_threshold_px" => c.active_threshold_px = get_f32(&key, &v)?,
+            "slip_residual_px" => c.slip_residual_px = get_f32(&key, &v)?,
+            "slip_count" => c.slip_count = get_usize(&key, &v)?,
+            "slip_since_first" => {
+                c.slip_since_first = v.extract::<bool>().map_err(|_| {
+                    PyTypeError::new_err("config.slip_since_first: expected True or False")
+                })?
+            }
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "config: unknown key {key:?}; valid keys: {}",
+                    CONFIG_KEYS.join(", ")
+                )))
+            }
+        }
+    }
+    c.validate()
+        .map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
+    Ok(c)
+}
+
+fn arr<'py, T: numpy::Element>(
+    py: Python<'py>,
+    v: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    v.into_pyarray(py).reshape(shape.to_vec())
+}
+
+fn output_dict<'py>(py: Python<'py>, o: TrackOutput) -> PyResult<Bound<'py, PyDict>> {
+    let (f, m) = (o.n_frames, o.n_markers);
+    let (gh, gw) = o.flow_grid;
+    let d = PyDict::new(py);
+    d.set_item("positions", arr(py, o.positions, &[f, m, 2])?)?;
+    d.set_item("tracked", arr(py, o.tracked, &[f, m])?)?;
+    d.set_item("displacement", arr(py, o.displacement, &[f, m, 2])?)?;
+    d.set_item("flow", arr(py, o.flow, &[f, gh, gw, 2])?)?;
+    d.set_item("contact", arr(py, o.contact, &[f])?)?;
+    d.set_item("slip", arr(py, o.slip, &[f])?)?;
+    let dev: Vec<i64> = o.deviating.iter().map(|&x| x as i64).collect();
+    d.set_item("deviating", arr(py, dev, &[f])?)?;
+    d.set_item("residual", arr(py, o.residual, &[f, m])?)?;
+    d.set_item("stick", arr(py, o.stick, &[f, m])?)?;
+    d.set_item("rotation_deg", arr(py, o.rotation_deg, &[f])?)?;
+    d.set_item("mean_shift", arr(py, o.mean_shift, &[f, 2])?)?;
+    d.set_item("divergence", arr(py, o.divergence, &[f])?)?;
+    Ok(d)
+}
+
+/// A marker tracker built from a reference (no-contact) frame.
+#[pyclass(name = "MarkerTrackerCore", module = "tactinsert._native", frozen)]
+struct PyTracker {
+    inner: Tracker,
+    channels: usize,
+}
+
+#[pymethods]
+impl PyTracker {
+    /// Detects the reference markers of `frame` ((H, W, 3) or (H, W) uint8).
+    #[staticmethod]
+    #[pyo3(signature = (frame, config=None))]
+    fn from_reference(
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+        config: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let cfg = tracker_config(config)?;
+        let a = u8_array("frame", frame, &[2, 3], "(H, W, 3) or (H, W)")?;
+        let (h, w, c) = image_dims("frame", a.shape(), 0)?;
+        let data = a.as_slice()?;
+        let inner = py
+            .detach(|| {
+                let f = Frame::new(data, w, h, c)?;
+                Tracker::from_reference(&f, cfg)
+            })
+            .map_err(validate::value_error)?;
+        Ok(PyTracker { inner, channels: c })
+    }
+
+    /// Reference positions (M, 2) float32, pixels (x, y).
+    #[getter]
+    fn reference_positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let r = self.inner.reference();
+        let flat: Vec<f32> = r.positions.iter().flat_map(|p| [p[0], p[1]]).collect();
+        arr(py, flat, &[r.positions.len(), 2])
+    }
+    /// Grid row of each reference marker (M,) int32, -1 where unknown.
+    #[getter]
+    fn rows<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<i32>> {
+        self.inner.reference().rows.clone().into_pyarray(py)
+    }
+    /// Grid column of each reference marker (M,) int32, -1 where unknown.
+    #[getter]
+    fn cols<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<i32>> {
+        self.inner.reference().cols.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn spacing(&self) -> f32 {
+        self.inner.reference().spacing
+    }
+    #[getter]
+    fn half_size(&self) -> (f32, f32) {
+        self.inner.reference().half_size
+    }
+    #[getter]
+    fn merged_pairs(&self) -> usize {
+        self.inner.reference().merged_pairs
+    }
+    #[getter]
+    fn n_markers(&self) -> usize {
+        self.inner.n_markers()
+    }
+    /// (height, width) of the frames this tracker accepts.
+    #[getter]
+    fn image_shape(&self) -> (usize, usize) {
+        (self.inner.height(), self.inner.width())
+    }
+    /// Channels of the reference frame (3 or 1).
+    #[getter]
+    fn channels(&self) -> usize {
+        self.channels
+    }
+    /// Half sizes (x, y) of the search window.
+    #[getter]
+    fn window(&self) -> (i32, i32) {
+        self.inner.window()
+    }
+
+    /// Tracks frames (F, H, W, 3) or (F, H, W) uint8; returns a dict of arrays.
+    fn track<'py>(
+        &self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
+        let shape = a.shape().to_vec();
+        let (h, w, c) = image_dims("frames", &shape, 1)?;
+        let (th, tw) = (self.inner.height(), self.inner.width());
+        if (h, w) != (th, tw) {
+            return Err(PyValueError::new_err(format!(
+                "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
+                 {shape:?}"
+            )));
+        }
+        let data = a.as_slice()?;
+        let n = shape[0];
+        let out = py
+            .detach(|| self.inner.track(data, n, c, true))
+            .map_err(validate::value_error)?;
+        output_dict(py, out)
+    }
+}
+
+/// Tracks an acquisition (F, S, H, W, 3) or (F, S, H, W) with one tracker per sensor.
+#[pyfunction]
+fn track_acquisition<'py>(
+    py: Python<'py>,
+    frames: &Bound<'py, PyAny>,
+    trackers: Vec<PyRef<'py, PyTracker>>,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let a = u8_array("frames", frames, &[4, 5], "(F, S, H, W, 3) or (F, S, H, W)")?;
+    let shape = a.shape().to_vec();
+    let (h, w, c) = image_dims("frames", &shape, 2)?;
+    if trackers.len() != shape[1] {
+        return Err(PyValueError::new_err(format!(
+            "trackers: expected one tracker per sensor ({} sensors in frames of shape {shape:?}), \
+             got {}",
+            shape[1],
+            trackers.len()
+        )));
+    }
+    for (k, t) in trackers.iter().enumerate() {
+        if (t.inner.height(), t.inner.width()) != (h, w) {
+            return Err(PyValueError::new_err(format!(
+                "trackers: tracker {k} expects {}x{} frames, frames are {h}x{w}",
+                t.inner.height(),
+                t.inner.width()
+            )));
+        }
+    }
+    let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
+    let data = a.as_slice()?;
+    let n = shape[0];
+    let outs = py
+        .detach(|| marker_track::track_acquisition(data, n, c, &refs))
+        .map_err(validate::value_error)?;
+    outs.into_iter().map(|o| output_dict(py, o)).collect()
+}
+
+/// Detects the markers of one frame; returns a dict (positions, area, dots, border, spacing,
+/// half_size, merged_pairs).
+#[pyfunction]
+#[pyo3(signature = (frame, config=None))]
+fn detect_markers<'py>(
+    py: Python<'py>,
+    frame: &Bound<'py, PyAny>,
+    config: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let cfg = tracker_config(config)?;
+    let a = u8_array("frame", frame, &[2, 3], "(H, W, 3) or (H, W)")?;
+    let (h, w, c) = image_dims("frame", a.shape(), 0)?;
+    let data = a.as_slice()?;
+    let det = py
+        .detach(|| {
+            let f = Frame::new(data, w, h, c)?;
+            marker_track::detect(&f, &cfg)
+        })
+        .map_err(validate::value_error)?;
+    let n = det.markers.len();
+    let d = PyDict::new(py);
+    let pos: Vec<f32> = det.markers.iter().flat_map(|b| [b.x, b.y]).collect();
+    d.set_item("positions", arr(py, pos, &[n, 2])?)?;
+    let area: Vec<u32> = det.markers.iter().map(|b| b.area).collect();
+    d.set_item("area", area.into_pyarray(py))?;
+    let dots: Vec<u8> = det.markers.iter().map(|b| b.dots).collect();
+    d.set_item("dots", dots.into_pyarray(py))?;
+    let border: Vec<bool> = det.markers.iter().map(|b| b.border).collect();
+    d.set_item("border", border.into_pyarray(py))?;
+    d.set_item("spacing", det.spacing)?;
+    d.set_item("half_size", det.half_size)?;
+    d.set_item("merged_pairs", det.merged_pairs)?;
+    Ok(d)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn synth_config(
+    width: usize,
+    height: usize,
+    spacing: f32,
+    dot_radius: f32,
+    double_gap: Option<f32>,
+    noise: f32,
+    colored: bool,
+    seed: u64,
+) -> PyResult<SynthConfig> {
+    if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
+        return Err(PyValueError::new_err(format!(
+            "width, height: expected 16..=4096 pixels, got {width}x{height}"
+        )));
+    }
+    for (v, name) in [
+        (spacing, "spacing"),
+        (dot_radius, "dot_radius"),
+        (noise, "noise"),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(PyValueError::new_err(format!(
+                "{name}: expected a finite number >= 0, got {v}"
+            )));
+        }
+    }
+    if spacing < 4.0 || dot_radius < 0.5 {
+        return Err(PyValueError::new_err(
+            "spacing: expected at least 4 px, dot_radius at least 0.5 px",
+        ));
+    }
+    if let Some(g) = double_gap {
+        if !g.is_finite() || g < 0.0 {
+            return Err(PyValueError::new_err(format!(
+                "double_gap: expected a finite number >= 0 or None, got {g}"
+            )));
+        }
+    }
+    Ok(SynthConfig {
+        width,
+        height,
+        spacing,
+        dot_radius,
+        double_gap,
+        noise,
+        colored,
+        seed,
+        ..SynthConfig::default()
+    })
+}
+
+/// Renders a synthetic GelSlim-like frame (H, W, 3) uint8 with markers at `positions` (N, 2)
+/// float64 pixels; for tests and benchmarks.
+#[pyfunction]
+#[pyo3(signature = (positions, width=640, height=480, spacing=32.0, dot_radius=3.5, double_gap=Some(8.0), noise=2.0, colored=true, seed=1))]
+#[allow(clippy::too_many_arguments)]
+fn synth_frame<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArrayDyn<'py, f64>,
+    width: usize,
+    height: usize,
+    spacing: f32,
+    dot_radius: f32,
+    double_gap: Option<f32>,
+    noise: f32,
+    colored: bool,
+    seed: u64,
+) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
+    let cfg = synth_config(
+        width, height, spacing, dot_radius, double_gap, noise, colored, seed,
+    )?;
+    validate::ndim_in("positions", positions.ndim(), &[2])?;
+    if positions.shape()[1] != 2 {
+        return Err(PyValueError::new_err(format!(
+            "positions: expected shape (N, 2), got {:?}",
+            positions.shape()
+        )));
+    }
+    let p = positions.as_array();
+    let flat: Vec<f64> = p.iter().copied().collect();
+    validate::finite("positions", &flat)?;
+    let pts: Vec<[f32; 2]> = flat
+        .chunks_exact(2)
+        .map(|c| [c[0] as f32, c[1] as f32])
+        .collect();
+    let img = py.detach(|| cfg.frame(&pts));
+    arr(py, img, &[height, width, 3])
+}
+
+/// The regular lattice of marker positions (N, 2) float64 that `synth_frame` uses by default.
+#[pyfunction]
+#[pyo3(signature = (width=640, height=480, spacing=32.0))]
+fn synth_lattice<'py>(
+    py: Python<'py>,
+    width: usize,
+    height: usize,
+    spacing: f32,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let cfg = synth_config(width, height, spacing, 1.0, None, 0.0, true, 0)?;
+    let pts = cfg.lattice();
+    let flat: Vec<f64> = pts
+        .iter()
+        .flat_map(|p| [p[0] as f64, p[1] as f64])
+        .collect();
+    arr(py, flat, &[pts.len(), 2])
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyTracker>()?;
+    m.add_function(wrap_pyfunction!(track_acquisition, m)?)?;
+    m.add_function(wrap_pyfunction!(detect_markers, m)?)?;
+    m.add_function(wrap_pyfunction!(synth_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(synth_lattice, m)?)?;
     Ok(())
 }

@@ -62,3 +62,45 @@ pub fn finite_f32(name: &str, values: &[f32]) -> PyResult<()> {
 pub fn value_error<E: std::fmt::Display>(e: E) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
+
+/// Casts `obj` to a numpy array of element type `T` (`dtype` names it in the message), or raises
+/// TypeError naming the argument and the dtype found.
+pub fn array_of<'py, T: numpy::Element>(
+    name: &str,
+    dtype: &str,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, numpy::PyArrayDyn<T>>> {
+    match obj.cast::<numpy::PyArrayDyn<T>>() {
+        Ok(a) => Ok(a.clone()),
+        Err(_) => {
+            let found = match obj.cast::<numpy::PyUntypedArray>() {
+                Ok(a) => format!("an array of {}", a.dtype()),
+                Err(_) => format!("{}", obj.get_type().name()?),
+            };
+            Err(pyo3::exceptions::PyTypeError::new_err(format!(
+                "{name}: expected a numpy array of {dtype}, got {found}"
+            )))
+        }
+    }
+}
+
+/// Checks an array's shape against `expected` (None = any size on that axis).
+pub fn shape_is(name: &str, shape: &[usize], expected: &[Option<usize>]) -> PyResult<()> {
+    let ok = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| e == *s));
+    if ok {
+        Ok(())
+    } else {
+        let want: Vec<String> = expected
+            .iter()
+            .map(|e| e.map_or("any".to_string(), |v| v.to_string()))
+            .collect();
+        Err(PyValueError::new_err(format!(
+            "{name}: expected shape ({}), got {shape:?}",
+            want.join(", ")
+        )))
+    }
+}

@@ -1,0 +1,272 @@
+//! The gel surface's in-plane displacement field, with Coulomb stick/slip.
+//!
+//! Model (all per unit area, a Winkler layer of thickness h):
+//! - Stick: inside the contact, the gel follows the object's rigid motion since the grasp,
+//!   `u_stick(p) = (T p - p).xy` with `T = pose * grasp^-1` (translation and in-plane rotation;
+//!   tilt only enters through the indentation).
+//! - Coulomb: the tangential traction of a stuck cell is `G/h |u|`, the pressure `E/h d`; the
+//!   cell slips where `|u| > mu (E/G) d` and then holds the friction limit, so
+//!   `u = u_stick * min(1, mu (E/G) d / |u_stick|)`. A frame slips when more than
+//!   `slip_area_fraction` of the contact area slips.
+//! - Outside the contact, the displacement of the nearest contact point decays as
+//!   `exp(-dist / shear_decay)` (a calibrated kernel in the spirit of FOTS).
+//! - Normal pressing pushes gel outward: a radial dilation `u = -k sigma grad(G_sigma * d)`,
+//!   which integrates to zero over the pad (no net shear).
+//!
+//! The decay and dilation are computed on a coarse shear grid (`shear_step` pixels); markers in
+//! the contact get the stick/slip displacement evaluated exactly at their own position.
+
+use crate::config::SensorConfig;
+use crate::geometry::{CellBox, PadGrid, Pose};
+
+/// The in-plane affine map of the rigid motion since the grasp: `u(p) = a p + b`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Motion {
+    pub a: [[f64; 2]; 2],
+    pub b: [f64; 2],
+}
+
+impl Motion {
+    pub fn new(pose: &Pose, grasp: &Pose) -> Motion {
+        let t = pose * grasp.inverse();
+        let r = t.rotation.to_rotation_matrix();
+        Motion {
+            a: [[r[(0, 0)] - 1.0, r[(0, 1)]], [r[(1, 0)], r[(1, 1)] - 1.0]],
+            b: [t.translation.vector.x, t.translation.vector.y],
+        }
+    }
+
+    #[inline]
+    pub fn at(&self, x: f64, y: f64) -> [f64; 2] {
+        [
+            self.a[0][0] * x + self.a[0][1] * y + self.b[0],
+            self.a[1][0] * x + self.a[1][1] * y + self.b[1],
+        ]
+    }
+}
+
+/// Caps a stuck displacement at the friction limit; returns it and whether the point slips.
+#[inline]
+pub fn coulomb(u: [f64; 2], limit: f64) -> ([f64; 2], bool) {
+    let n = (u[0] * u[0] + u[1] * u[1]).sqrt();
+    if n <= limit {
+        (u, false)
+    } else {
+        let s = limit.max(0.0) / n;
+        ([u[0] * s, u[1] * s], true)
+    }
+}
+
+/// Work buffers of the shear model, reused between frames.
+#[derive(Clone, Debug)]
+pub struct ShearGrids {
+    /// Mean depth of each shear cell (m).
+    pub mean_depth: Vec<f64>,
+    /// Decayed stick/slip displacement (m), 2 per cell.
+    pub field: Vec<[f64; 2]>,
+    /// Dilation displacement (m), 2 per cell.
+    pub dilation: Vec<[f64; 2]>,
+    nearest: Vec<(f64, f64, f64)>,
+    tmp: Vec<f64>,
+    blurred: Vec<f64>,
+    kernel: Vec<f64>,
+}
+
+impl ShearGrids {
+    pub fn new(sgrid: &PadGrid, cfg: &SensorConfig) -> Self {
+        let n = sgrid.nx * sgrid.ny;
+        let sigma = cfg.dilation_sigma / sgrid.cell;
+        let r = (3.0 * sigma).ceil().max(1.0) as i64;
+        let mut kernel: Vec<f64> = (-r..=r)
+            .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let s: f64 = kernel.iter().sum();
+        kernel.iter_mut().for_each(|v| *v /= s);
+        ShearGrids {
+            mean_depth: vec![0.0; n],
+            field: vec![[0.0; 2]; n],
+            dilation: vec![[0.0; 2]; n],
+            nearest: vec![(0.0, 0.0, f64::INFINITY); n],
+            tmp: vec![0.0; n],
+            blurred: vec![0.0; n],
+            kernel,
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.mean_depth.iter_mut().for_each(|v| *v = 0.0);
+        self.field.iter_mut().for_each(|v| *v = [0.0; 2]);
+        self.dilation.iter_mut().for_each(|v| *v = [0.0; 2]);
+    }
+
+    /// Fills the shear grids from the fine depth map. `ratio` = shear_step / grid_step.
+    pub fn compute(
+        &mut self,
+        depth: &[f32],
+        grid: &PadGrid,
+        sgrid: &PadGrid,
+        bbox: CellBox,
+        motion: &Motion,
+        cfg: &SensorConfig,
+    ) {
+        self.clear();
+        let ratio = grid.nx / sgrid.nx;
+        let (snx, sny) = (sgrid.nx, sgrid.ny);
+        let limit_k = cfg.friction * cfg.stiffness_ratio;
+        let inv = 1.0 / (ratio * ratio) as f64;
+        for c in self.nearest.iter_mut() {
+            *c = (0.0, 0.0, f64::INFINITY);
+        }
+        let (ci0, ci1, cj0, cj1) = (
+            bbox.i0 / ratio,
+            bbox.i1 / ratio,
+            bbox.j0 / ratio,
+            bbox.j1 / ratio,
+        );
+        let mut any = false;
+        for cj in cj0..=cj1 {
+            for ci in ci0..=ci1 {
+                let (mut sum, mut mx) = (0.0f64, 0.0f64);
+                for j in cj * ratio..(cj + 1) * ratio {
+                    let row = &depth[j * grid.nx + ci * ratio..j * grid.nx + (ci + 1) * ratio];
+                    for &d in row {
+                        sum += d as f64;
+                        mx = mx.max(d as f64);
+                    }
+                }
+                let k = cj * snx + ci;
+                self.mean_depth[k] = sum * inv;
+                if mx > 0.0 {
+                    let (x, y) = sgrid.cell_centre(ci, cj);
+                    let (u, _) = coulomb(motion.at(x, y), limit_k * mx);
+                    self.field[k] = u;
+                    self.nearest[k] = (x, y, 0.0);
+                    any = true;
+                }
+            }
+        }
+        if !any {
+            return;
+        }
+        // Nearest contact cell by two-pass dead reckoning (8-neighbour propagation).
+        let h = sgrid.cell;
+        let pass = |near: &mut Vec<(f64, f64, f64)>,
+                    field: &mut Vec<[f64; 2]>,
+                    i: usize,
+                    j: usize,
+                    di: i64,
+                    dj: i64| {
+            let (ni, nj) = (i as i64 + di, j as i64 + dj);
+            if ni < 0 || nj < 0 || ni >= snx as i64 || nj >= sny as i64 {
+                return;
+            }
+            let src = nj as usize * snx + ni as usize;
+            let (qx, qy, qd) = near[src];
+            if !qd.is_finite() {
+                return;
+            }
+            let (x, y) = (sgrid.x0 + i as f64 * h, sgrid.y0 + j as f64 * h);
+            let d = ((x - qx).powi(2) + (y - qy).powi(2)).sqrt();
+            let k = j * snx + i;
+            if d < near[k].2 {
+                near[k] = (qx, qy, d);
+                field[k] = field[src];
+            }
+        };
+        // `field` of non-contact cells temporarily holds the nearest contact cell's value.
+        let mut near = std::mem::take(&mut self.nearest);
+        let mut field = std::mem::take(&mut self.field);
+        for j in 0..sny {
+            for i in 0..snx {
+                for (di, dj) in [(-1, 0), (-1, -1), (0, -1), (1, -1)] {
+                    pass(&mut near, &mut field, i, j, di, dj);
+                }
+            }
+        }
+        for j in (0..sny).rev() {
+            for i in (0..snx).rev() {
+                for (di, dj) in [(1, 0), (1, 1), (0, 1), (-1, 1)] {
+                    pass(&mut near, &mut field, i, j, di, dj);
+                }
+            }
+        }
+        for (f, n) in field.iter_mut().zip(&near) {
+            if n.2 > 0.0 {
+                let w = (-n.2 / cfg.shear_decay).exp();
+                *f = [f[0] * w, f[1] * w];
+            }
+        }
+        self.nearest = near;
+        self.field = field;
+        // Dilation: separable Gaussian blur of the mean depth, then its gradient.
+        let kr = (self.kernel.len() / 2) as i64;
+        for j in 0..sny {
+            for i in 0..snx {
+                let mut s = 0.0;
+                for (t, w) in self.kernel.iter().enumerate() {
+                    let ii = i as i64 + t as i64 - kr;
+                    if ii >= 0 && ii < snx as i64 {
+                        s += w * self.mean_depth[j * snx + ii as usize];
+                    }
+                }
+                self.tmp[j * snx + i] = s;
+            }
+        }
+        for j in 0..sny {
+            for i in 0..snx {
+                let mut s = 0.0;
+                for (t, w) in self.kernel.iter().enumerate() {
+                    let jj = j as i64 + t as i64 - kr;
+                    if jj >= 0 && jj < sny as i64 {
+                        s += w * self.tmp[jj as usize * snx + i];
+                    }
+                }
+                self.blurred[j * snx + i] = s;
+            }
+        }
+        let g = cfg.dilation_gain * cfg.dilation_sigma;
+        for j in 0..sny {
+            for i in 0..snx {
+                let b = |ii: usize, jj: usize| self.blurred[jj * snx + ii];
+                let (il, ir) = (i.saturating_sub(1), (i + 1).min(snx - 1));
+                let (jl, jr) = (j.saturating_sub(1), (j + 1).min(sny - 1));
+                let gx = (b(ir, j) - b(il, j)) / ((ir - il) as f64 * h);
+                let gy = (b(i, jr) - b(i, jl)) / ((jr - jl) as f64 * h);
+                self.dilation[j * snx + i] = [-g * gx, -g * gy];
+            }
+        }
+    }
+}
+
+/// Bilinear interpolation weights on a grid: (i0, fx, j0, fy).
+#[inline]
+pub fn bilinear_weights(grid: &PadGrid, x: f64, y: f64) -> (usize, f64, usize, f64) {
+    let u = ((x - grid.x0) / grid.cell).clamp(0.0, (grid.nx - 1) as f64);
+    let v = ((y - grid.y0) / grid.cell).clamp(0.0, (grid.ny - 1) as f64);
+    // u, v >= 0 here, so truncation is the floor.
+    let i0 = (u as usize).min(grid.nx.saturating_sub(2));
+    let j0 = (v as usize).min(grid.ny.saturating_sub(2));
+    (i0, u - i0 as f64, j0, v - j0 as f64)
+}
+
+#[inline]
+pub fn bilinear_f32(values: &[f32], grid: &PadGrid, x: f64, y: f64) -> f64 {
+    let (i, fx, j, fy) = bilinear_weights(grid, x, y);
+    let n = grid.nx;
+    let v = |ii: usize, jj: usize| values[jj * n + ii] as f64;
+    (v(i, j) * (1.0 - fx) + v(i + 1, j) * fx) * (1.0 - fy)
+        + (v(i, j + 1) * (1.0 - fx) + v(i + 1, j + 1) * fx) * fy
+}
+
+#[inline]
+pub fn bilinear_vec(values: &[[f64; 2]], grid: &PadGrid, x: f64, y: f64) -> [f64; 2] {
+    let (i, fx, j, fy) = bilinear_weights(grid, x, y);
+    let n = grid.nx;
+    let mut out = [0.0; 2];
+    for (c, o) in out.iter_mut().enumerate() {
+        let v = |ii: usize, jj: usize| values[jj * n + ii][c];
+        *o = (v(i, j) * (1.0 - fx) + v(i + 1, j) * fx) * (1.0 - fy)
+            + (v(i, j + 1) * (1.0 - fx) + v(i + 1, j + 1) * fx) * fy;
+    }
+    out
+}

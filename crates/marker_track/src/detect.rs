@@ -1,0 +1,521 @@
+//! Full-frame marker detection: illumination normalisation, thresholding, connected components
+//! with weighted centroids, double-dot merging, and spacing / size estimation.
+
+use crate::config::TrackerConfig;
+use crate::error::TrackError;
+use crate::frame::Frame;
+use crate::knn::{median, PointGrid};
+
+/// A coarse estimate of the bright background (the gel without ink), bilinear between the
+/// centres of square blocks. It absorbs coloured, uneven lighting and vignetting.
+#[derive(Debug, Clone)]
+pub struct Background {
+    block: usize,
+    nbx: usize,
+    nby: usize,
+    values: Vec<f32>,
+    /// Per image column: the block centre at its left and the interpolation weight.
+    xi: Vec<u32>,
+    xg: Vec<f32>,
+}
+
+fn x_table(w: usize, block: usize, nbx: usize) -> (Vec<u32>, Vec<f32>) {
+    (0..w)
+        .map(|x| {
+            let g = ((x as f32 + 0.5) / block as f32 - 0.5).clamp(0.0, (nbx - 1) as f32);
+            let i = (g as usize).min(nbx.saturating_sub(2));
+            (i as u32, (g - i as f32).clamp(0.0, 1.0))
+        })
+        .unzip()
+}
+
+impl Background {
+    /// Estimates the background of `frame`: per-block mean intensity, then a 3x3 block maximum
+    /// (so that blocks covered by ink take their bright neighbours' value), then a 3x3 mean.
+    pub fn estimate(frame: &Frame, block: usize) -> Background {
+        Self::estimate_image(
+            &intensity_image(frame),
+            frame.width(),
+            frame.height(),
+            block,
+        )
+    }
+
+    /// [`Background::estimate`] from an intensity image (see [`intensity_image`]).
+    pub fn estimate_image(img: &[u16], w: usize, h: usize, block: usize) -> Background {
+        let block = block.clamp(2, w.min(h));
+        let nbx = w.div_ceil(block);
+        let nby = h.div_ceil(block);
+        let mut sums = vec![0u64; nbx * nby];
+        let mut counts = vec![0u32; nbx * nby];
+        for y in 0..h {
+            let row = &img[y * w..(y + 1) * w];
+            let by = y / block;
+            let srow = &mut sums[by * nbx..(by + 1) * nbx];
+            let crow = &mut counts[by * nbx..(by + 1) * nbx];
+            for (bx, chunk) in row.chunks(block).enumerate() {
+                srow[bx] += chunk.iter().map(|&v| v as u32).sum::<u32>() as u64;
+                crow[bx] += chunk.len() as u32;
+            }
+        }
+        let means: Vec<f32> = sums
+            .iter()
+            .zip(&counts)
+            .map(|(&s, &c)| s as f32 / c.max(1) as f32)
+            .collect();
+        let filt = |src: &[f32], op: fn(&[f32]) -> f32| -> Vec<f32> {
+            let mut out = vec![0f32; nbx * nby];
+            let mut nb = Vec::with_capacity(9);
+            for by in 0..nby {
+                for bx in 0..nbx {
+                    nb.clear();
+                    for yy in by.saturating_sub(1)..=(by + 1).min(nby - 1) {
+                        for xx in bx.saturating_sub(1)..=(bx + 1).min(nbx - 1) {
+                            nb.push(src[yy * nbx + xx]);
+                        }
+                    }
+                    out[by * nbx + bx] = op(&nb);
+                }
+            }
+            out
+        };
+        let maxed = filt(&means, |v| v.iter().cloned().fold(0.0, f32::max));
+        let values = filt(&maxed, |v| v.iter().sum::<f32>() / v.len() as f32);
+        let (xi, xg) = x_table(w, block, nbx);
+        Background {
+            block,
+            nbx,
+            nby,
+            values,
+            xi,
+            xg,
+        }
+    }
+
+    /// Re-estimates every block as the mean of its non-ink pixels (intensity at least
+    /// `1 - dark_threshold` times the current estimate). Unlike the envelope, this follows
+    /// steep vignetting at the sensor's edge without bias; blocks mostly covered by ink take
+    /// the mean of their neighbours.
+    pub fn refine(&self, frame: &Frame, dark_threshold: f32) -> Background {
+        let (w, h) = (frame.width(), frame.height());
+        let (nbx, nby, block) = (self.nbx, self.nby, self.block);
+        let mut sums = vec![0f64; nbx * nby];
+        let mut counts = vec![0u32; nbx * nby];
+        let mut totals = vec![0u32; nbx * nby];
+        let mut row = vec![0u16; w];
+        let mut bgrow = vec![0f32; w];
+        let keep = 1.0 - dark_threshold;
+        for y in 0..h {
+            frame.intensity_row(y, &mut row);
+            self.row(y, &mut bgrow);
+            let by = y / block;
+            for x in 0..w {
+                let k = by * nbx + x / block;
+                totals[k] += 1;
+                if row[x] as f32 >= keep * bgrow[x] {
+                    sums[k] += row[x] as f64;
+                    counts[k] += 1;
+                }
+            }
+        }
+        let mut values: Vec<Option<f32>> = (0..nbx * nby)
+            .map(|k| {
+                (counts[k] * 4 >= totals[k] && counts[k] > 0)
+                    .then(|| (sums[k] / counts[k] as f64) as f32)
+            })
+            .collect();
+        // Fill blocks without enough background from their neighbours, ring by ring.
+        for _ in 0..nbx.max(nby) {
+            if values.iter().all(|v| v.is_some()) {
+                break;
+            }
+            let snapshot = values.clone();
+            for by in 0..nby {
+                for bx in 0..nbx {
+                    if snapshot[by * nbx + bx].is_some() {
+                        continue;
+                    }
+                    let (mut s, mut n) = (0f32, 0);
+                    for yy in by.saturating_sub(1)..=(by + 1).min(nby - 1) {
+                        for xx in bx.saturating_sub(1)..=(bx + 1).min(nbx - 1) {
+                            if let Some(v) = snapshot[yy * nbx + xx] {
+                                s += v;
+                                n += 1;
+                            }
+                        }
+                    }
+                    if n > 0 {
+                        values[by * nbx + bx] = Some(s / n as f32);
+                    }
+                }
+            }
+        }
+        let values = values
+            .iter()
+            .zip(&self.values)
+            .map(|(v, &e)| v.unwrap_or(e))
+            .collect();
+        Background {
+            block,
+            nbx,
+            nby,
+            values,
+            xi: self.xi.clone(),
+            xg: self.xg.clone(),
+        }
+    }
+
+    /// Gradient (d/dx, d/dy) of the background at a pixel, by central differences over `r` px.
+    pub fn gradient(&self, x: f32, y: f32, r: f32) -> [f32; 2] {
+        [
+            (self.at(x + r, y) - self.at(x - r, y)) / (2.0 * r),
+            (self.at(x, y + r) - self.at(x, y - r)) / (2.0 * r),
+        ]
+    }
+
+    /// Background intensity (0..=765 scale) at a pixel position.
+    #[inline]
+    pub fn at(&self, x: f32, y: f32) -> f32 {
+        let (gx, i0, i1) = self.axis(x, self.nbx);
+        let (gy, j0, j1) = self.axis(y, self.nby);
+        let v = |i: usize, j: usize| self.values[j * self.nbx + i];
+        let top = v(i0, j0) * (1.0 - gx) + v(i1, j0) * gx;
+        let bot = v(i0, j1) * (1.0 - gx) + v(i1, j1) * gx;
+        top * (1.0 - gy) + bot * gy
+    }
+
+    #[inline]
+    fn axis(&self, x: f32, n: usize) -> (f32, usize, usize) {
+        let g = ((x + 0.5) / self.block as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+        let i0 = g.floor() as usize;
+        let i1 = (i0 + 1).min(n - 1);
+        (g - i0 as f32, i0, i1)
+    }
+
+    /// Writes the background of row `y` into `out` (length = frame width).
+    fn row(&self, y: usize, out: &mut [f32]) {
+        let (gy, j0, j1) = self.axis(y as f32, self.nby);
+        let n = self.nbx;
+        let r0 = &self.values[j0 * n..(j0 + 1) * n];
+        let r1 = &self.values[j1 * n..(j1 + 1) * n];
+        let mut coarse: Vec<f32> = r0
+            .iter()
+            .zip(r1)
+            .map(|(a, b)| a * (1.0 - gy) + b * gy)
+            .collect();
+        coarse.push(coarse[n - 1]);
+        for ((o, &i), &g) in out.iter_mut().zip(&self.xi).zip(&self.xg) {
+            let a = coarse[i as usize];
+            let b = coarse[i as usize + 1];
+            *o = a + (b - a) * g;
+        }
+    }
+}
+
+/// One detected marker (or one dot before merging).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blob {
+    /// Dark-weighted centroid, pixels (x = column, y = row).
+    pub x: f32,
+    pub y: f32,
+    /// Sum of darkness weights (threshold minus intensity) over its pixels.
+    pub mass: f32,
+    /// Pixels above the darkness threshold.
+    pub area: u32,
+    /// Inclusive bounding box of its pixels.
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+    /// Whether it touches the image border (its centroid is then biased).
+    pub border: bool,
+    /// Number of dots merged into it (1 or 2).
+    pub dots: u8,
+}
+
+/// The result of detecting markers in one frame.
+#[derive(Debug, Clone)]
+pub struct Detection {
+    /// Markers, double dots merged.
+    pub markers: Vec<Blob>,
+    /// Lattice spacing in pixels (median nearest-neighbour distance), or the configured one.
+    pub spacing: f32,
+    /// Median half extent (x, y) of a marker in pixels, or the configured one.
+    pub half_size: (f32, f32),
+    /// Number of dot pairs merged into one marker.
+    pub merged_pairs: usize,
+    /// The background estimate used.
+    pub background: Background,
+}
+
+#[derive(Clone, Copy)]
+struct Run {
+    x0: u32,
+    x1: u32,
+    y: u32,
+    m: f64,
+    sx: f64,
+    sy: f64,
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let p = parent[parent[i as usize] as usize];
+        parent[i as usize] = p;
+        i = p;
+    }
+    i
+}
+
+/// Background block side for a frame: the configured one or `max(4, min(W, H) / 60)`.
+pub fn block_size(cfg: &TrackerConfig, w: usize, h: usize) -> usize {
+    if cfg.background_block > 0 {
+        cfg.background_block
+    } else {
+        (w.min(h) / 60).max(4)
+    }
+}
+
+/// Dark connected components of a frame, before double-dot merging.
+pub fn components(frame: &Frame, bg: &Background, dark_threshold: f32) -> Vec<Blob> {
+    let img = intensity_image(frame);
+    components_image(&img, frame.width(), frame.height(), bg, dark_threshold)
+}
+
+/// Intensity (0..=765: r + g + b, or 3 x gray) of every pixel, row-major.
+pub fn intensity_image(frame: &Frame) -> Vec<u16> {
+    let (w, h) = (frame.width(), frame.height());
+    let mut img = vec![0u16; w * h];
+    for (y, row) in img.chunks_exact_mut(w).enumerate() {
+        frame.intensity_row(y, row);
+    }
+    img
+}
+
+/// [`components`] of an intensity image.
+pub fn components_image(
+    img: &[u16],
+    w: usize,
+    h: usize,
+    bg: &Background,
+    dark_threshold: f32,
+) -> Vec<Blob> {
+    let mut bgrow = vec![0f32; w];
+    let mut thr = vec![0u16; w];
+    let mut runs: Vec<Run> = Vec::new();
+    let mut parent: Vec<u32> = Vec::new();
+    let mut prev = 0..0usize;
+    let keep = 1.0 - dark_threshold;
+    for y in 0..h {
+        let inten = &img[y * w..(y + 1) * w];
+        bg.row(y, &mut bgrow);
+        for (t, b) in thr.iter_mut().zip(&bgrow) {
+            *t = (keep * b + 0.5) as u16;
+        }
+        let start = runs.len();
+        let mut x = 0;
+        while x < w {
+            if inten[x] < thr[x] {
+                let x0 = x;
+                let (mut m, mut sx) = (0u64, 0u64);
+                while x < w && inten[x] < thr[x] {
+                    let wgt = (thr[x] - inten[x]) as u64;
+                    m += wgt;
+                    sx += wgt * x as u64;
+                    x += 1;
+                }
+                runs.push(Run {
+                    x0: x0 as u32,
+                    x1: (x - 1) as u32,
+                    y: y as u32,
+                    m: m as f64,
+                    sx: sx as f64,
+                    sy: (m * y as u64) as f64,
+                });
+                parent.push((runs.len() - 1) as u32);
+            } else {
+                x += 1;
+            }
+        }
+        // 8-connected union with the previous row's runs (both lists sorted by x).
+        let cur = start..runs.len();
+        let mut j = prev.start;
+        for i in cur.clone() {
+            let (a0, a1) = (runs[i].x0, runs[i].x1);
+            while j < prev.end && runs[j].x1 + 1 < a0 {
+                j += 1;
+            }
+            let mut k = j;
+            while k < prev.end && runs[k].x0 <= a1 + 1 {
+                let ra = find(&mut parent, i as u32);
+                let rb = find(&mut parent, k as u32);
+                if ra != rb {
+                    let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+                    parent[hi as usize] = lo;
+                }
+                k += 1;
+            }
+        }
+        prev = cur;
+    }
+    // Accumulate runs into their roots.
+    let mut index = vec![u32::MAX; runs.len()];
+    let mut blobs: Vec<Blob> = Vec::new();
+    let mut acc: Vec<(f64, f64, f64)> = Vec::new();
+    for (i, &run) in runs.iter().enumerate() {
+        let r = find(&mut parent, i as u32) as usize;
+        if index[r] == u32::MAX {
+            index[r] = blobs.len() as u32;
+            blobs.push(Blob {
+                x: 0.0,
+                y: 0.0,
+                mass: 0.0,
+                area: 0,
+                x0: u32::MAX,
+                y0: u32::MAX,
+                x1: 0,
+                y1: 0,
+                border: false,
+                dots: 1,
+            });
+            acc.push((0.0, 0.0, 0.0));
+        }
+        let b = index[r] as usize;
+        acc[b].0 += run.m;
+        acc[b].1 += run.sx;
+        acc[b].2 += run.sy;
+        let blob = &mut blobs[b];
+        blob.area += run.x1 - run.x0 + 1;
+        blob.x0 = blob.x0.min(run.x0);
+        blob.x1 = blob.x1.max(run.x1);
+        blob.y0 = blob.y0.min(run.y);
+        blob.y1 = blob.y1.max(run.y);
+    }
+    for (blob, (m, sx, sy)) in blobs.iter_mut().zip(acc) {
+        let m = m.max(1e-9);
+        blob.mass = m as f32;
+        blob.x = (sx / m) as f32;
+        blob.y = (sy / m) as f32;
+        blob.border =
+            blob.x0 == 0 || blob.y0 == 0 || blob.x1 as usize == w - 1 || blob.y1 as usize == h - 1;
+    }
+    blobs
+}
+
+/// Merges mutual-nearest pairs of dots much closer than the lattice spacing and of similar size
+/// (GelSlim 3.0 prints each marker as two dots). Returns the markers and the merged pair count.
+pub fn merge_double_dots(blobs: &[Blob], w: usize, h: usize) -> (Vec<Blob>, usize) {
+    if blobs.len() < 3 {
+        return (blobs.to_vec(), 0);
+    }
+    let pts: Vec<[f32; 2]> = blobs.iter().map(|b| [b.x, b.y]).collect();
+    let cell = ((w * h) as f32 / pts.len() as f32).sqrt().max(1.0);
+    let grid = PointGrid::new(&pts, cell);
+    let nn: Vec<Vec<(usize, f32)>> = (0..pts.len())
+        .map(|i| grid.k_nearest(pts[i], 2, Some(i)))
+        .collect();
+    // Lattice spacing seen by a dot: the distance to its nearest dot other than its partner.
+    let mut second: Vec<f32> = nn.iter().filter(|v| v.len() == 2).map(|v| v[1].1).collect();
+    let lattice = median(&mut second);
+    let mut used = vec![false; blobs.len()];
+    let mut out = Vec::with_capacity(blobs.len());
+    let mut pairs = 0;
+    for i in 0..blobs.len() {
+        if used[i] {
+            continue;
+        }
+        let mut merged = false;
+        if let Some(&(j, d)) = nn[i].first() {
+            let mutual = nn[j].first().map(|x| x.0) == Some(i);
+            let (ai, aj) = (blobs[i].area as f32, blobs[j].area as f32);
+            if mutual && !used[j] && d < 0.45 * lattice && ai.max(aj) <= 3.0 * ai.min(aj) {
+                let (a, b) = (blobs[i], blobs[j]);
+                let m = a.mass + b.mass;
+                out.push(Blob {
+                    x: (a.x * a.mass + b.x * b.mass) / m,
+                    y: (a.y * a.mass + b.y * b.mass) / m,
+                    mass: m,
+                    area: a.area + b.area,
+                    x0: a.x0.min(b.x0),
+                    y0: a.y0.min(b.y0),
+                    x1: a.x1.max(b.x1),
+                    y1: a.y1.max(b.y1),
+                    border: a.border || b.border,
+                    dots: 2,
+                });
+                used[i] = true;
+                used[j] = true;
+                pairs += 1;
+                merged = true;
+            }
+        }
+        if !merged {
+            used[i] = true;
+            out.push(blobs[i]);
+        }
+    }
+    (out, pairs)
+}
+
+/// Detects the markers of one frame.
+pub fn detect(frame: &Frame, cfg: &TrackerConfig) -> Result<Detection, TrackError> {
+    cfg.validate()?;
+    let (w, h) = (frame.width(), frame.height());
+    let img = intensity_image(frame);
+    let background = Background::estimate_image(&img, w, h, block_size(cfg, w, h));
+    let mut blobs = components_image(&img, w, h, &background, cfg.dark_threshold);
+    blobs.retain(|b| b.area as usize >= cfg.min_area);
+    // Very large dark regions (shadows, the sensor's edge) are not markers.
+    let mut areas: Vec<f32> = blobs.iter().map(|b| b.area as f32).collect();
+    let med_area = median(&mut areas);
+    blobs.retain(|b| (b.area as f32) <= 12.0 * med_area.max(1.0));
+    let (mut markers, merged_pairs) = if cfg.double_dots == Some(false) {
+        (blobs, 0)
+    } else {
+        merge_double_dots(&blobs, w, h)
+    };
+    // Drop leftovers much smaller than a typical marker (noise, half a pair at the border).
+    let mut areas: Vec<f32> = markers.iter().map(|b| b.area as f32).collect();
+    let med_area = median(&mut areas);
+    markers.retain(|b| (b.area as f32) >= 0.2 * med_area);
+    let spacing = match cfg.spacing {
+        Some(s) => s,
+        None => estimate_spacing(&markers, w, h),
+    };
+    let half_size = match cfg.marker_half_size {
+        Some(hs) => hs,
+        None => {
+            let inner: Vec<&Blob> = markers.iter().filter(|b| !b.border).collect();
+            let mut hx: Vec<f32> = inner
+                .iter()
+                .map(|b| 0.5 * (b.x1 - b.x0 + 1) as f32)
+                .collect();
+            let mut hy: Vec<f32> = inner
+                .iter()
+                .map(|b| 0.5 * (b.y1 - b.y0 + 1) as f32)
+                .collect();
+            (median(&mut hx).max(0.5), median(&mut hy).max(0.5))
+        }
+    };
+    Ok(Detection {
+        markers,
+        spacing,
+        half_size,
+        merged_pairs,
+        background,
+    })
+}
+
+/// Median nearest-neighbour distance of the markers; 0 when there are fewer than two.
+pub fn estimate_spacing(markers: &[Blob], w: usize, h: usize) -> f32 {
+    if markers.len() < 2 {
+        return 0.0;
+    }
+    let pts: Vec<[f32; 2]> = markers.iter().map(|b| [b.x, b.y]).collect();
+    let cell = ((w * h) as f32 / pts.len() as f32).sqrt().max(1.0);
+    let grid = PointGrid::new(&pts, cell);
+    let mut d: Vec<f32> = (0..pts.len())
+        .filter_map(|i| grid.k_nearest(pts[i], 1, Some(i)).first().map(|x| x.1))
+        .collect();
+    median(&mut d)
+}

@@ -1,0 +1,884 @@
+//! The reference marker set and the per-frame tracker.
+
+use crate::config::TrackerConfig;
+use crate::detect::{detect, Detection};
+use crate::error::TrackError;
+use crate::flow::{summarize, FlowInterp};
+use crate::frame::Frame;
+use crate::grid;
+use crate::slip::detect_slip;
+
+/// Markers of the reference (no-contact) frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MarkerSet {
+    /// Subpixel positions (x, y) in pixels.
+    pub positions: Vec<[f32; 2]>,
+    /// Grid row of each marker (0 at the top), -1 where the grid walk did not reach it.
+    pub rows: Vec<i32>,
+    /// Grid column of each marker (0 at the left), -1 where not reached.
+    pub cols: Vec<i32>,
+    /// Lattice spacing, pixels.
+    pub spacing: f32,
+    /// Marker half extent (x, y), pixels.
+    pub half_size: (f32, f32),
+    /// Number of dot pairs merged into single markers at detection.
+    pub merged_pairs: usize,
+}
+
+/// Tracks the markers of one reference frame through sequences of frames of the same size.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    cfg: TrackerConfig,
+    width: usize,
+    height: usize,
+    reference: MarkerSet,
+    /// Per marker: the plane below which a pixel counts as ink, in 1/256 intensity units
+    /// (0..=765 scale): `base + gx * (x - x_ref) + gy * (y - y_ref)`, from the background
+    /// around the marker's reference position, so that steep vignetting does not pull the
+    /// centroid toward the dark edge of the sensor.
+    thr: Vec<Plane>,
+    /// Per marker: dark mass in the reference frame.
+    ref_mass: Vec<f32>,
+    hx: i32,
+    hy: i32,
+    /// Markers are double dots side by side: each dot weighs equally in the centre.
+    pairs: bool,
+    /// Processing order: breadth-first from the central marker over the neighbour graph.
+    order: Vec<u32>,
+    nbr_start: Vec<u32>,
+    nbr: Vec<u32>,
+    interp: FlowInterp,
+}
+
+/// Everything tracked in one sequence, as flat row-major arrays (F frames, M markers).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrackOutput {
+    pub n_frames: usize,
+    pub n_markers: usize,
+    pub flow_grid: (usize, usize),
+    /// `(F, M, 2)` positions, pixels; lost markers hold their predicted position.
+    pub positions: Vec<f32>,
+    /// `(F, M)` whether each marker was found.
+    pub tracked: Vec<bool>,
+    /// `(F, M, 2)` positions minus reference positions.
+    pub displacement: Vec<f32>,
+    /// `(F, rows, cols, 2)` dense flow, pixels.
+    pub flow: Vec<f32>,
+    /// `(F,)` contact decision.
+    pub contact: Vec<bool>,
+    /// `(F,)` slip decision.
+    pub slip: Vec<bool>,
+    /// `(F,)` markers deviating from the rigid fit.
+    pub deviating: Vec<u32>,
+    /// `(F, M)` residual from the rigid fit (NaN outside the moving region).
+    pub residual: Vec<f32>,
+    /// `(F, M)` markers of the stick region.
+    pub stick: Vec<bool>,
+    /// `(F,)` in-plane rotation, degrees.
+    pub rotation_deg: Vec<f32>,
+    /// `(F, 2)` mean displacement, pixels.
+    pub mean_shift: Vec<f32>,
+    /// `(F,)` divergence of the affine fit (dimensionless).
+    pub divergence: Vec<f32>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    base: i32,
+    gx: i32,
+    gy: i32,
+    x: f32,
+    y: f32,
+}
+
+/// Column offsets 0..128 as i16, for the centroid's multiply-add.
+const DX: [i16; 128] = {
+    let mut a = [0i16; 128];
+    let mut i = 0;
+    while i < 128 {
+        a[i] = i as i16;
+        i += 1;
+    }
+    a
+};
+
+/// A clipped window and its ink-threshold plane (1/256 intensity units).
+struct WindowSpec {
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    t00: i32,
+    gx: i32,
+    gy: i32,
+}
+
+/// Sums of dark weight, weight x column offset and weight x row offset over the three parts
+/// of a window: columns left of `split`, the column `split`, and columns right of it.
+#[derive(Default, Clone, Copy)]
+struct Sums {
+    m: [u64; 3],
+    sx: [u64; 3],
+    sy: [u64; 3],
+}
+
+#[inline(always)]
+fn accumulate(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
+    let data = f.data();
+    let width = f.width();
+    let mut s = Sums::default();
+    for (dy, y) in (w.y0..=w.y1).enumerate() {
+        let start = y * width + w.x0;
+        let end = y * width + w.x1 + 1;
+        let trow = w.t00 + w.gy * dy as i32;
+        let n = (end - start).min(128);
+        // Intensity and ink threshold of the window's row as u16, then a saturating subtract
+        // and multiply-add reductions, which vectorise.
+        let mut v = [0u16; 128];
+        let mut tt = [0u16; 128];
+        if f.channels() == 3 {
+            for (o, p) in v[..n]
+                .iter_mut()
+                .zip(data[3 * start..3 * end].chunks_exact(3))
+            {
+                *o = p[0] as u16 + p[1] as u16 + p[2] as u16;
+            }
+        } else {
+            for (o, &p) in v[..n].iter_mut().zip(&data[start..end]) {
+                *o = 3 * p as u16;
+            }
+        }
+        let mut acc = trow + 128;
+        for o in tt[..n].iter_mut() {
+            *o = (acc >> 8).clamp(0, 765) as u16;
+            acc += w.gx;
+        }
+        let split = split.min(n);
+        let parts = [
+            (0, split),
+            (split, (split + 1).min(n)),
+            ((split + 1).min(n), n),
+        ];
+        for (k, &(lo, hi)) in parts.iter().enumerate() {
+            let (mut m16, mut x16) = (0i32, 0i32);
+            for dx in lo..hi {
+                // Weights fit i16 (at most 765), so the products map to multiply-add.
+                let wgt = tt[dx].saturating_sub(v[dx]) as i16;
+                m16 += wgt as i32;
+                x16 += wgt as i32 * DX[dx] as i32;
+            }
+            s.m[k] += m16 as u64;
+            s.sx[k] += x16 as u64;
+            s.sy[k] += m16 as u64 * dy as u64;
+        }
+    }
+    s
+}
+
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_avx2(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
+    accumulate(f, w, split)
+}
+
+/// [`accumulate`], compiled for AVX2 where the CPU has it (checked once, then cached by std).
+#[inline]
+fn accumulate_dispatch(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { accumulate_avx2(f, w, split) };
+        }
+    }
+    accumulate(f, w, split)
+}
+
+/// How many markers ahead the tracker prefetches window rows.
+const PREFETCH_AHEAD: usize = 4;
+
+/// Nearest integer, without a libm call (valid above -8192).
+#[inline(always)]
+fn iround(x: f32) -> i32 {
+    (x + 8192.5) as i32 - 8192
+}
+
+struct Window {
+    x: f32,
+    y: f32,
+    mass: f32,
+}
+
+#[inline]
+fn med(v: &mut [f32]) -> f32 {
+    // Few values: insertion sort.
+    for i in 1..v.len() {
+        let mut j = i;
+        while j > 0 && v[j - 1] > v[j] {
+            v.swap(j - 1, j);
+            j -= 1;
+        }
+    }
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+impl Tracker {
+    /// Builds a tracker from a no-contact frame: detection, grid, neighbours, flow weights.
+    pub fn from_reference(frame: &Frame, cfg: TrackerConfig) -> Result<Tracker, TrackError> {
+        let det = detect(frame, &cfg)?;
+        Self::from_detection(frame, cfg, &det)
+    }
+
+    /// Builds a tracker from an existing detection of `frame`.
+    pub fn from_detection(
+        frame: &Frame,
+        cfg: TrackerConfig,
+        det: &Detection,
+    ) -> Result<Tracker, TrackError> {
+        cfg.validate()?;
+        let (w, h) = (frame.width(), frame.height());
+        let spacing = det.spacing;
+        let inner: Vec<_> = det.markers.iter().filter(|b| !b.border).collect();
+        if inner.len() < 4 || spacing.is_nan() || spacing < 3.0 {
+            return Err(TrackError::NoMarkers(format!(
+                "found {} markers (spacing {spacing:.1} px) in the {w}x{h} reference frame; \
+                 at least 4 are needed",
+                inner.len()
+            )));
+        }
+        let (rx, ry) = det.half_size;
+        let margin_auto = (0.06 * spacing).max(1.5);
+        let margin = cfg.search_margin.unwrap_or(margin_auto);
+        // The window reaches rx + margin but never the nearest neighbour's ink.
+        let cap = |r: f32| (spacing - r - 1.0).max(r + 1.0);
+        let hx = (rx + margin).min(cap(rx)).ceil().clamp(1.0, 63.0) as i32;
+        let hy = (ry + margin).min(cap(ry)).ceil().clamp(1.0, 63.0) as i32;
+        let keep = 1.0 - cfg.dark_threshold;
+        let bg = det.background.refine(frame, cfg.dark_threshold);
+        let mut t = Tracker {
+            cfg: cfg.clone(),
+            width: w,
+            height: h,
+            reference: MarkerSet {
+                positions: vec![],
+                rows: vec![],
+                cols: vec![],
+                spacing,
+                half_size: det.half_size,
+                merged_pairs: det.merged_pairs,
+            },
+            thr: vec![],
+            ref_mass: vec![],
+            hx,
+            hy,
+            pairs: cfg.double_dots != Some(false)
+                && (det.merged_pairs * 3 >= inner.len() || rx >= 1.6 * ry),
+            order: vec![],
+            nbr_start: vec![],
+            nbr: vec![],
+            interp: FlowInterp::new(&[], 1.0, w, h, 1, 1, 1),
+        };
+        // Refine every detection with the tracker's own estimator, so that reference and
+        // tracked positions share its (small) biases.
+        let mut positions = Vec::new();
+        for b in inner {
+            let g = bg.gradient(b.x, b.y, (hx as f32).max(2.0));
+            let thr = Plane {
+                base: (256.0 * keep * bg.at(b.x, b.y)).round() as i32,
+                gx: (256.0 * keep * g[0]).round() as i32,
+                gy: (256.0 * keep * g[1]).round() as i32,
+                x: b.x,
+                y: b.y,
+            };
+            if let Some(win) = t.locate(frame, [b.x, b.y], thr) {
+                if t.inside([win.x, win.y]) && win.mass > 0.0 {
+                    positions.push([win.x, win.y]);
+                    t.thr.push(thr);
+                    t.ref_mass.push(win.mass);
+                }
+            }
+        }
+        if positions.len() < 4 {
+            return Err(TrackError::NoMarkers(format!(
+                "only {} markers lie fully inside the {w}x{h} reference frame; at least 4 are needed",
+                positions.len()
+            )));
+        }
+        let nbrs = grid::neighbors(&positions, spacing);
+        let (rows, cols) = grid::rows_cols(&positions, &nbrs, spacing);
+        // Raster order over the grid (row by row, left to right): each marker's prediction can
+        // use its left and upper neighbours, found earlier in the same frame, and the windows
+        // of consecutive markers share image rows, so memory is read nearly sequentially.
+        // Markers the grid walk did not place follow, by position.
+        let n = positions.len();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&a, &b| {
+            let (a, b) = (a as usize, b as usize);
+            let key = |i: usize| (rows[i] < 0, rows[i], cols[i]);
+            key(a).cmp(&key(b)).then_with(|| {
+                let pa = (positions[a][1] / spacing).round();
+                let pb = (positions[b][1] / spacing).round();
+                pa.total_cmp(&pb)
+                    .then(positions[a][0].total_cmp(&positions[b][0]))
+            })
+        });
+        let mut nbr_start = vec![0u32];
+        let mut nbr = Vec::new();
+        for list in &nbrs {
+            nbr.extend_from_slice(list);
+            nbr_start.push(nbr.len() as u32);
+        }
+        t.interp = FlowInterp::new(
+            &positions,
+            spacing,
+            w,
+            h,
+            cfg.flow_grid.0,
+            cfg.flow_grid.1,
+            cfg.flow_neighbors,
+        );
+        t.reference.positions = positions;
+        t.reference.rows = rows;
+        t.reference.cols = cols;
+        t.order = order;
+        t.nbr_start = nbr_start;
+        t.nbr = nbr;
+        Ok(t)
+    }
+
+    pub fn reference(&self) -> &MarkerSet {
+        &self.reference
+    }
+    pub fn config(&self) -> &TrackerConfig {
+        &self.cfg
+    }
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    pub fn n_markers(&self) -> usize {
+        self.reference.positions.len()
+    }
+    /// Half sizes (x, y) of the search window, pixels.
+    pub fn window(&self) -> (i32, i32) {
+        (self.hx, self.hy)
+    }
+
+    fn neighbors(&self, i: usize) -> &[u32] {
+        &self.nbr[self.nbr_start[i] as usize..self.nbr_start[i + 1] as usize]
+    }
+
+    /// Whether a marker centred at `p` lies fully inside the image.
+    #[inline]
+    fn inside(&self, p: [f32; 2]) -> bool {
+        let (rx, ry) = self.reference.half_size;
+        p[0] - rx >= 0.0
+            && p[1] - ry >= 0.0
+            && p[0] + rx <= (self.width - 1) as f32
+            && p[1] + ry <= (self.height - 1) as f32
+    }
+
+    /// Dark-weighted centroid in the window of half size (hx, hy) centred on the pixel nearest
+    /// to `c`: weights are `thr - intensity` where positive.
+    #[inline]
+    fn centroid(&self, f: &Frame, c: [f32; 2], hx: i32, hy: i32, thr: Plane) -> Window {
+        let (w, h) = (f.width() as i32, f.height() as i32);
+        let ix = iround(c[0]);
+        let iy = iround(c[1]);
+        let x0 = (ix - hx).max(0);
+        let x1 = (ix + hx).min(w - 1);
+        let y0 = (iy - hy).max(0);
+        let y1 = (iy + hy).min(h - 1);
+        if x0 > x1 || y0 > y1 {
+            return Window {
+                x: c[0],
+                y: c[1],
+                mass: 0.0,
+            };
+        }
+        // Threshold plane at the window's top-left pixel, in 1/256 units.
+        let t00 = thr.base as f32
+            + thr.gx as f32 * (x0 as f32 - thr.x)
+            + thr.gy as f32 * (y0 as f32 - thr.y);
+        let win = WindowSpec {
+            x0: x0 as usize,
+            x1: x1 as usize,
+            y0: y0 as usize,
+            y1: y1 as usize,
+            t00: iround(t00),
+            gx: thr.gx,
+            gy: thr.gy,
+        };
+        let split = (ix - x0).max(0) as usize;
+        let s = accumulate_dispatch(f, &win, split);
+        let m = s.m[0] + s.m[1] + s.m[2];
+        if m == 0 {
+            return Window {
+                x: c[0],
+                y: c[1],
+                mass: 0.0,
+            };
+        }
+        let (sx, sy) = (s.sx[0] + s.sx[1] + s.sx[2], s.sy[0] + s.sy[1] + s.sy[2]);
+        // Double dots side by side: the marker is the midpoint of its two dots, each dot
+        // weighted equally, so that uneven lighting (one dot darker than the other) does not
+        // pull the centre toward the darker dot. The centre column counts half to each side.
+        let (ml, mr) = (
+            s.m[0] as f64 + 0.5 * s.m[1] as f64,
+            s.m[2] as f64 + 0.5 * s.m[1] as f64,
+        );
+        let x = if self.pairs && s.m[0] > 0 && s.m[2] > 0 {
+            let xl = (s.sx[0] as f64 + 0.5 * s.sx[1] as f64) / ml;
+            let xr = (s.sx[2] as f64 + 0.5 * s.sx[1] as f64) / mr;
+            0.5 * (xl + xr)
+        } else {
+            sx as f64 / m as f64
+        };
+        let y = if self.pairs && s.m[0] > 0 && s.m[2] > 0 {
+            let yl = (s.sy[0] as f64 + 0.5 * s.sy[1] as f64) / ml;
+            let yr = (s.sy[2] as f64 + 0.5 * s.sy[1] as f64) / mr;
+            0.5 * (yl + yr)
+        } else {
+            sy as f64 / m as f64
+        };
+        Window {
+            x: x0 as f32 + x as f32,
+            y: y0 as f32 + y as f32,
+            mass: m as f32,
+        }
+    }
+
+    /// Mean-shift from `pred` until the marker lies well inside the window (then its centroid
+    /// no longer depends on the window's place) or the window stops moving; `None` without
+    /// dark mass.
+    #[inline]
+    fn locate(&self, f: &Frame, pred: [f32; 2], thr: Plane) -> Option<Window> {
+        let mut p = pred;
+        let mut cell = (iround(p[0]), iround(p[1]));
+        let mut last = None;
+        let (rx, ry) = self.reference.half_size;
+        // Slack between the marker's extent and the window's edge.
+        let sx = self.hx as f32 - rx - 1.0;
+        let sy = self.hy as f32 - ry - 1.0;
+        for _ in 0..self.cfg.max_iterations {
+            let win = self.centroid(f, p, self.hx, self.hy, thr);
+            if win.mass <= 0.0 || !win.x.is_finite() || !win.y.is_finite() {
+                return None;
+            }
+            let settled =
+                (win.x - cell.0 as f32).abs() <= sx && (win.y - cell.1 as f32).abs() <= sy;
+            p = [win.x, win.y];
+            let next = (iround(p[0]), iround(p[1]));
+            last = Some(win);
+            // With double dots the split between them must sit at the marker's centre: wait
+            // until the window stops moving.
+            if (settled && !self.pairs) || next == cell {
+                break;
+            }
+            cell = next;
+        }
+        last
+    }
+
+    /// Wide search (half a spacing around `pred`): mean-shift from the darkest pixel.
+    fn reacquire(&self, f: &Frame, pred: [f32; 2], thr: Plane) -> Option<Window> {
+        let r = (0.5 * self.reference.spacing).ceil() as i32;
+        let (w, h) = (f.width() as i32, f.height() as i32);
+        let ix = iround(pred[0]);
+        let iy = iround(pred[1]);
+        let mut best = (0u32, ix, iy);
+        for y in (iy - r).max(0)..=(iy + r).min(h - 1) {
+            for x in (ix - r).max(0)..=(ix + r).min(w - 1) {
+                let t = thr.base as f32
+                    + thr.gx as f32 * (x as f32 - thr.x)
+                    + thr.gy as f32 * (y as f32 - thr.y);
+                let v = (t - 256.0 * f.intensity(x as usize, y as usize) as f32).max(0.0) as u32;
+                if v > best.0 {
+                    best = (v, x, y);
+                }
+            }
+        }
+        if best.0 == 0 {
+            return None;
+        }
+        self.locate(f, [best.1 as f32, best.2 as f32], thr)
+    }
+
+    /// Finds marker `i` near `pred`: its position when found (inside the view, with enough
+    /// dark mass).
+    #[inline]
+    fn find(&self, f: &Frame, i: usize, pred: [f32; 2], wide: bool) -> Option<[f32; 2]> {
+        let min_mass = self.cfg.lost_mass_fraction * self.ref_mass[i];
+        let ok = |w: &Window| w.mass >= min_mass && w.mass > 0.0 && self.inside([w.x, w.y]);
+        if let Some(w) = self.locate(f, pred, self.thr[i]) {
+            if ok(&w) {
+                return Some([w.x, w.y]);
+            }
+        }
+        if wide && self.inside(pred) {
+            if let Some(w) = self.reacquire(f, pred, self.thr[i]) {
+                if ok(&w) {
+                    return Some([w.x, w.y]);
+                }
+            }
+        }
+        None
+    }
+
+    /// Asks the CPU to fetch the image rows of the window around `p` ahead of use: windows
+    /// are small and spread over the frame, so tracking is bound by memory latency.
+    #[inline(always)]
+    fn prefetch(&self, f: &Frame, p: [f32; 2]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (w, h) = (f.width() as i32, f.height() as i32);
+            let (ix, iy) = (iround(p[0]), iround(p[1]));
+            let x0 = (ix - self.hx).clamp(0, w - 1) as usize;
+            let x1 = (ix + self.hx).clamp(0, w - 1) as usize;
+            let c = f.channels();
+            let data = f.data();
+            for y in (iy - self.hy).clamp(0, h - 1)..=(iy + self.hy).clamp(0, h - 1) {
+                let a = (y as usize * f.width() + x0) * c;
+                let b = (y as usize * f.width() + x1) * c;
+                for off in [a, b] {
+                    let ptr = data[off..].as_ptr() as *const i8;
+                    // SAFETY: a prefetch is only a hint; `ptr` points into `data`.
+                    unsafe {
+                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ptr)
+                    };
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (f, p);
+    }
+
+    /// Median increment of the neighbours of `i` that pass `use_it`.
+    #[inline]
+    fn neighbor_increment(
+        &self,
+        i: usize,
+        inc: &[[f32; 2]],
+        use_it: impl Fn(usize) -> bool,
+    ) -> Option<[f32; 2]> {
+        self.neighbor_increment_n(i, inc, use_it).map(|(v, _)| v)
+    }
+
+    /// [`Tracker::neighbor_increment`] and the number of neighbours it used.
+    #[inline]
+    fn neighbor_increment_n(
+        &self,
+        i: usize,
+        inc: &[[f32; 2]],
+        use_it: impl Fn(usize) -> bool,
+    ) -> Option<([f32; 2], usize)> {
+        let mut xs = [0f32; 8];
+        let mut ys = [0f32; 8];
+        let mut n = 0;
+        for &j in self.neighbors(i) {
+            let j = j as usize;
+            if use_it(j) && n < 8 {
+                xs[n] = inc[j][0];
+                ys[n] = inc[j][1];
+                n += 1;
+            }
+        }
+        if n == 0 {
+            None
+        } else {
+            Some(([med(&mut xs[..n]), med(&mut ys[..n])], n))
+        }
+    }
+
+    /// Tracks one frame given the previous positions and per-marker velocities; writes the
+    /// new positions and tracked flags.
+    pub fn track_frame(
+        &self,
+        f: &Frame,
+        prev: &[[f32; 2]],
+        vel: &[[f32; 2]],
+        cur: &mut [[f32; 2]],
+        tracked: &mut [bool],
+    ) -> Result<(), TrackError> {
+        self.check_frame(f)?;
+        let m = self.n_markers();
+        let mut inc = vec![[0f32; 2]; m];
+        let mut done = vec![false; m];
+        // Markers whose motion already agrees with the median of at least two neighbours found
+        // before them need no second check.
+        let mut agreed = vec![false; m];
+        let max_dev = self.cfg.max_neighbor_deviation * self.reference.spacing;
+        for (k, &i) in self.order.iter().enumerate() {
+            if let Some(&j) = self.order.get(k + PREFETCH_AHEAD) {
+                self.prefetch(f, prev[j as usize]);
+            }
+            let i = i as usize;
+            let (step, n_used) = self
+                .neighbor_increment_n(i, &inc, |j| done[j] && tracked[j])
+                .unwrap_or((vel[i], 0));
+            let pred = [prev[i][0] + step[0], prev[i][1] + step[1]];
+            match self.find(f, i, pred, true) {
+                Some(p) => {
+                    cur[i] = p;
+                    tracked[i] = true;
+                }
+                None => {
+                    cur[i] = pred;
+                    tracked[i] = false;
+                }
+            }
+            inc[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
+            done[i] = true;
+            agreed[i] = tracked[i]
+                && n_used >= 2
+                && (inc[i][0] - step[0]).powi(2) + (inc[i][1] - step[1]).powi(2)
+                    <= (0.5 * max_dev).powi(2);
+        }
+        // Neighbour consistency: a marker whose motion disagrees with its neighbours' median is
+        // searched again at their prediction, and lost if it still disagrees (swaps, spurious
+        // blobs).
+        for &i in &self.order {
+            let i = i as usize;
+            if !tracked[i] || agreed[i] {
+                continue;
+            }
+            let Some(mi) = self.neighbor_increment(i, &inc, |j| tracked[j]) else {
+                continue;
+            };
+            let dev = |d: [f32; 2]| ((d[0] - mi[0]).powi(2) + (d[1] - mi[1]).powi(2)).sqrt();
+            if dev(inc[i]) <= max_dev {
+                continue;
+            }
+            let pred = [prev[i][0] + mi[0], prev[i][1] + mi[1]];
+            match self.find(f, i, pred, false) {
+                Some(p) if dev([p[0] - prev[i][0], p[1] - prev[i][1]]) <= max_dev => {
+                    cur[i] = p;
+                }
+                _ => {
+                    cur[i] = pred;
+                    tracked[i] = false;
+                }
+            }
+            inc[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
+        }
+        Ok(())
+    }
+
+    /// Checks that a frame has the reference frame's size.
+    pub fn check_frame(&self, f: &Frame) -> Result<(), TrackError> {
+        if f.width() != self.width || f.height() != self.height {
+            return Err(TrackError::ShapeMismatch(format!(
+                "frame is {}x{}, the reference frame was {}x{}",
+                f.width(),
+                f.height(),
+                self.width,
+                self.height
+            )));
+        }
+        Ok(())
+    }
+
+    /// Positions and tracked flags of a sequence of frames (`(F, H, W, C)` bytes), each frame
+    /// tracked from the previous one starting at the reference.
+    pub fn track_positions(
+        &self,
+        frames: &[u8],
+        n_frames: usize,
+        channels: usize,
+    ) -> Result<(Vec<[f32; 2]>, Vec<bool>), TrackError> {
+        let fsize = self.width * self.height * channels;
+        if frames.len() != n_frames * fsize {
+            return Err(TrackError::ShapeMismatch(format!(
+                "frames hold {} bytes, expected {n_frames} frames of {}x{}x{channels}",
+                frames.len(),
+                self.width,
+                self.height
+            )));
+        }
+        self.track_positions_with(n_frames, channels, |k| &frames[k * fsize..(k + 1) * fsize])
+    }
+
+    /// Like [`Tracker::track_positions`], with frame `k` given by `frame(k)` (a slice of
+    /// `H * W * channels` bytes), so that interleaved layouts need no copy.
+    pub fn track_positions_with<'a>(
+        &self,
+        n_frames: usize,
+        channels: usize,
+        frame: impl Fn(usize) -> &'a [u8],
+    ) -> Result<(Vec<[f32; 2]>, Vec<bool>), TrackError> {
+        let m = self.n_markers();
+        let mut pos = vec![[0f32; 2]; n_frames * m];
+        let mut tracked = vec![false; n_frames * m];
+        let mut prev = self.reference.positions.clone();
+        let mut vel = vec![[0f32; 2]; m];
+        for k in 0..n_frames {
+            let f = Frame::new(frame(k), self.width, self.height, channels)?;
+            let (cur, tr) = (
+                &mut pos[k * m..(k + 1) * m],
+                &mut tracked[k * m..(k + 1) * m],
+            );
+            self.track_frame(&f, &prev, &vel, cur, tr)?;
+            for i in 0..m {
+                vel[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
+            }
+            prev.copy_from_slice(cur);
+        }
+        Ok((pos, tracked))
+    }
+
+    /// Flow, summaries and slip of frame `k` of a tracked sequence, into `out`.
+    fn analyse_frame(
+        &self,
+        pos: &[[f32; 2]],
+        tracked: &[bool],
+        base: Option<(&[[f32; 2]], &[bool])>,
+        out: FrameOut<'_>,
+    ) {
+        let refp = &self.reference.positions;
+        let m = refp.len();
+        let mut disp = vec![[0f32; 2]; m];
+        for i in 0..m {
+            disp[i] = [pos[i][0] - refp[i][0], pos[i][1] - refp[i][1]];
+            out.positions[2 * i] = pos[i][0];
+            out.positions[2 * i + 1] = pos[i][1];
+            out.displacement[2 * i] = disp[i][0];
+            out.displacement[2 * i + 1] = disp[i][1];
+            out.tracked[i] = tracked[i];
+        }
+        let s = summarize(refp, pos, tracked);
+        self.interp.resample(&disp, tracked, s.mean_shift, out.flow);
+        // Contact from the displacement since the reference frame; slip from the displacement
+        // since the slip base (the sequence's first frame by default, as Dong et al. measure
+        // from the onset of contact, so that the indentation of the grasp is not slip).
+        let contact = s.mean_magnitude > self.cfg.contact_threshold_px;
+        let d = match base {
+            Some((bp, bt)) => {
+                let both: Vec<bool> = tracked.iter().zip(bt).map(|(&a, &b)| a && b).collect();
+                detect_slip(bp, pos, &both, &self.cfg)
+            }
+            None => detect_slip(refp, pos, tracked, &self.cfg),
+        };
+        out.residual.copy_from_slice(&d.residual);
+        out.stick.copy_from_slice(&d.stick);
+        *out.contact = contact;
+        *out.slip = contact && d.deviating as usize >= self.cfg.slip_count;
+        *out.deviating = d.deviating;
+        *out.rotation_deg = s.rotation_deg;
+        out.mean_shift[0] = s.mean_shift[0];
+        out.mean_shift[1] = s.mean_shift[1];
+        *out.divergence = s.divergence;
+    }
+
+    /// Tracks a sequence and analyses every frame (flow, summaries, slip); frames are analysed
+    /// in parallel when `parallel` is true.
+    pub fn track(
+        &self,
+        frames: &[u8],
+        n_frames: usize,
+        channels: usize,
+        parallel: bool,
+    ) -> Result<TrackOutput, TrackError> {
+        let (pos, tracked) = self.track_positions(frames, n_frames, channels)?;
+        Ok(self.analyse(&pos, &tracked, n_frames, parallel))
+    }
+
+    /// Flow, summaries and slip of already tracked positions.
+    pub fn analyse(
+        &self,
+        pos: &[[f32; 2]],
+        tracked: &[bool],
+        n_frames: usize,
+        parallel: bool,
+    ) -> TrackOutput {
+        use rayon::prelude::*;
+        let m = self.n_markers();
+        let (gh, gw) = self.cfg.flow_grid;
+        let mut o = TrackOutput {
+            n_frames,
+            n_markers: m,
+            flow_grid: (gh, gw),
+            positions: vec![0.0; n_frames * m * 2],
+            tracked: vec![false; n_frames * m],
+            displacement: vec![0.0; n_frames * m * 2],
+            flow: vec![0.0; n_frames * gh * gw * 2],
+            contact: vec![false; n_frames],
+            slip: vec![false; n_frames],
+            deviating: vec![0; n_frames],
+            residual: vec![0.0; n_frames * m],
+            stick: vec![false; n_frames * m],
+            rotation_deg: vec![0.0; n_frames],
+            mean_shift: vec![0.0; n_frames * 2],
+            divergence: vec![0.0; n_frames],
+        };
+        let outs: Vec<FrameOut<'_>> = o
+            .positions
+            .chunks_mut(2 * m)
+            .zip(o.tracked.chunks_mut(m))
+            .zip(o.displacement.chunks_mut(2 * m))
+            .zip(o.flow.chunks_mut(2 * gh * gw))
+            .zip(o.contact.iter_mut())
+            .zip(o.slip.iter_mut())
+            .zip(o.deviating.iter_mut())
+            .zip(o.residual.chunks_mut(m))
+            .zip(o.stick.chunks_mut(m))
+            .zip(o.rotation_deg.iter_mut())
+            .zip(o.mean_shift.chunks_mut(2))
+            .zip(o.divergence.iter_mut())
+            .map(
+                |(((((((((((p, t), d), f), c), s), dv), r), st), rot), ms), div)| FrameOut {
+                    positions: p,
+                    tracked: t,
+                    displacement: d,
+                    flow: f,
+                    contact: c,
+                    slip: s,
+                    deviating: dv,
+                    residual: r,
+                    stick: st,
+                    rotation_deg: rot,
+                    mean_shift: ms,
+                    divergence: div,
+                },
+            )
+            .collect();
+        let base = (self.cfg.slip_since_first && n_frames > 0).then(|| (&pos[..m], &tracked[..m]));
+        let run = |(k, out): (usize, FrameOut<'_>)| {
+            self.analyse_frame(
+                &pos[k * m..(k + 1) * m],
+                &tracked[k * m..(k + 1) * m],
+                base,
+                out,
+            )
+        };
+        if parallel {
+            outs.into_par_iter().enumerate().for_each(run);
+        } else {
+            outs.into_iter().enumerate().for_each(run);
+        }
+        o
+    }
+}
+
+struct FrameOut<'a> {
+    positions: &'a mut [f32],
+    tracked: &'a mut [bool],
+    displacement: &'a mut [f32],
+    flow: &'a mut [f32],
+    contact: &'a mut bool,
+    slip: &'a mut bool,
+    deviating: &'a mut u32,
+    residual: &'a mut [f32],
+    stick: &'a mut [bool],
+    rotation_deg: &'a mut f32,
+    mean_shift: &'a mut [f32],
+    divergence: &'a mut f32,
+}

@@ -1,0 +1,102 @@
+"""Agents: the paper's actor and asymmetric critic, TD3, the replay buffer and the SL policy.
+
+``load_policy(path)`` turns a saved run (its folder, ``policy.pt`` or ``checkpoint.pt``) into a
+``Policy``: one observation in, one deterministic action in [-1, 1]^3 out.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import nn
+
+from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor
+from tactinsert.agents.replay import ReplayBuffer
+from tactinsert.agents.sl import SLPolicy
+from tactinsert.agents.td3 import TD3, TD3Config
+
+__all__ = [
+    "ActorPolicy",
+    "ActorSpec",
+    "Policy",
+    "ReplayBuffer",
+    "SLPolicy",
+    "TD3",
+    "TD3Config",
+    "TwinCritic",
+    "build_actor",
+    "load_policy",
+    "policy_payload",
+]
+
+POLICY_FORMAT = "tactinsert-policy-v1"
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the evaluation needs of an agent: a deterministic action for one observation."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+class ActorPolicy:
+    """A trained actor (RL or SL) as a ``Policy``; no exploration noise."""
+
+    def __init__(self, actor: nn.Module, meta: dict[str, Any] | None = None) -> None:
+        self.actor = actor.eval()
+        self.meta = dict(meta or {})
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        dev = next(self.actor.parameters()).device
+        x = torch.as_tensor(np.asarray(obs), device=dev).float()
+        return self.actor(x).cpu().numpy().astype(np.float32)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.act_batch(np.asarray(obs)[None])[0]
+
+
+def policy_payload(actor: nn.Module, spec: ActorSpec, **meta: Any) -> dict[str, Any]:
+    """The small, self-describing dict ``load_policy`` reads (weights on CPU)."""
+    return {
+        "format": POLICY_FORMAT,
+        "actor_spec": spec.to_dict(),
+        "actor": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
+        "meta": meta,
+    }
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorPolicy | SLPolicy:
+    """Load a policy from a run folder (its ``policy.pt``, else ``checkpoint.pt``) or a file.
+
+    An SL run gives an ``SLPolicy`` (it also has ``predict_error``), any other an ``ActorPolicy``.
+    """
+    p = Path(path)
+    if p.is_dir():
+        for name in ("policy.pt", "checkpoint.pt"):
+            if (p / name).is_file():
+                p = p / name
+                break
+        else:
+            raise FileNotFoundError(f"no policy.pt or checkpoint.pt in {p}")
+    if not p.is_file():
+        raise FileNotFoundError(f"policy file not found: {p}")
+    # Policies and checkpoints hold only tensors and plain Python data.
+    data = torch.load(p, map_location=device, weights_only=True)
+    if isinstance(data, dict) and "policy" in data:
+        data = data["policy"]
+    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{p}: not a tactinsert policy or checkpoint")
+    spec = ActorSpec.from_dict(data["actor_spec"])
+    actor = build_actor(spec).to(device)
+    actor.load_state_dict(data["actor"])
+    meta = dict(data.get("meta") or {})
+    if meta.get("algo") == "sl":
+        scale = meta.get("action_scale")
+        pol = SLPolicy(actor, None if scale is None else np.asarray(scale))
+        pol.meta = meta
+        return pol
+    return ActorPolicy(actor, meta)

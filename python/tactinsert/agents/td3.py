@@ -1,0 +1,146 @@
+"""TD3 (Fujimoto et al., 2018) with an asymmetric critic.
+
+Clipped double Q (the target is the minimum of two target critics), target policy smoothing
+(clipped Gaussian noise on the target action), delayed actor updates (every ``policy_delay``
+critic updates) and Polyak averaging of the targets. The actor sees the observation (tactile
+frames); the critics see a separate ``state`` (the true pose error), as in the paper. With
+``state == obs`` this is ordinary TD3 (the Pendulum check).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from tactinsert.agents.replay import Batch
+
+
+@dataclass
+class TD3Config:
+    """TD3 hyperparameters (defaults: Fujimoto et al. except where the paper says otherwise)."""
+
+    gamma: float = 0.99  # the paper's discount
+    tau: float = 0.005  # Polyak factor of the target networks
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    policy_noise: float = 0.2  # target policy smoothing noise (std, action units)
+    noise_clip: float = 0.5
+    policy_delay: int = 2  # critic updates per actor update
+    batch_size: int = 64
+    grad_clip: float = 0.0  # max gradient norm of the actor (0: none)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class TD3:
+    """Actor, twin critic, their targets and optimizers; ``update`` does one gradient step."""
+
+    def __init__(
+        self,
+        actor: nn.Module,
+        critic: nn.Module,
+        config: TD3Config,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.cfg = config
+        self.device = torch.device(device)
+        self.actor = actor.to(self.device)
+        self.critic = critic.to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.updates = 0  # critic updates so far (the actor is updated every policy_delay)
+
+    # -- acting --------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic action for one observation."""
+        x = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
+        return self.actor(x).squeeze(0).cpu().numpy().astype(np.float32)
+
+    # -- learning ------------------------------------------------------------------------------
+    def _tensors(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        d = self.device
+        obs = torch.as_tensor(batch.obs, device=d)
+        next_obs = torch.as_tensor(batch.next_obs, device=d)
+        if obs.dtype == torch.float16:  # compact storage; compute in float32
+            obs, next_obs = obs.float(), next_obs.float()
+        f = {"dtype": torch.float32, "device": d}
+        return (
+            obs,
+            torch.as_tensor(batch.state, **f),
+            torch.as_tensor(batch.action, **f),
+            torch.as_tensor(batch.reward, **f),
+            next_obs,
+            torch.as_tensor(batch.next_state, **f),
+            torch.as_tensor(batch.not_done, **f),
+        )
+
+    def update(self, batch: Batch, update_actor: bool = True) -> dict[str, float]:
+        """One critic step and, every ``policy_delay`` steps and if ``update_actor``, an actor step
+        and a Polyak update of both targets. Returns the losses of this step."""
+        cfg = self.cfg
+        obs, state, action, reward, next_obs, next_state, not_done = self._tensors(batch)
+        with torch.no_grad():
+            noise = (torch.randn_like(action) * cfg.policy_noise).clamp(
+                -cfg.noise_clip, cfg.noise_clip
+            )
+            next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+            tq1, tq2 = self.critic_target(next_state, next_action)
+            target = reward + not_done * cfg.gamma * torch.min(tq1, tq2)
+        q1, q2 = self.critic(state, action)
+        critic_loss = nn.functional.mse_loss(q1, target) + nn.functional.mse_loss(q2, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        self.updates += 1
+        out = {"critic_loss": float(critic_loss.item()), "q": float(q1.mean().item())}
+        if self.updates % cfg.policy_delay == 0:
+            if update_actor:
+                actor_loss = -self.critic.q1_only(state, self.actor(obs)).mean()
+                self.actor_opt.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                if cfg.grad_clip > 0:
+                    nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+                self.actor_opt.step()
+                out["actor_loss"] = float(actor_loss.item())
+                self._polyak(self.actor, self.actor_target)
+            self._polyak(self.critic, self.critic_target)
+        return out
+
+    @torch.no_grad()
+    def _polyak(self, net: nn.Module, target: nn.Module) -> None:
+        tau = self.cfg.tau
+        for p, tp in zip(net.parameters(), target.parameters(), strict=True):
+            tp.mul_(1.0 - tau).add_(p, alpha=tau)
+
+    def sync_actor_target(self) -> None:
+        """Copy the actor into its target (after the actor was bootstrapped by regression)."""
+        self.actor_target.load_state_dict(self.actor.state_dict())
+
+    # -- persistence ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.actor.load_state_dict(d["actor"])
+        self.critic.load_state_dict(d["critic"])
+        self.actor_target.load_state_dict(d["actor_target"])
+        self.critic_target.load_state_dict(d["critic_target"])
+        self.actor_opt.load_state_dict(d["actor_opt"])
+        self.critic_opt.load_state_dict(d["critic_opt"])
+        self.updates = int(d["updates"])

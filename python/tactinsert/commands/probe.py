@@ -1,0 +1,60 @@
+"""``tactinsert probe``: does tactile flow carry the pose error? Held-out R^2 per object and mode."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "probe",
+        help="random attempts in the hole env; ridge from each observation mode to the true error",
+        description="Collect random attempts (fresh grasp and uniform error each) in an environment "
+        "over the training objects, fit a ridge regressor per object and observation mode (flow, "
+        "rgb, ft) to the true error, and report held-out R^2 for x, y, theta and the slip "
+        "detector's agreement with the simulator. Writes OUT/probe.json and OUT/probe.md.",
+    )
+    p.add_argument("--attempts", type=int, default=2000, help="number of attempts (default 2000)")
+    p.add_argument("--env", default="hole", help="environment (default hole)")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument(
+        "--objects",
+        default="cylinder,hexagon,ellipse,cuboid",
+        help="comma-separated objects (default: the four training objects)",
+    )
+    p.add_argument(
+        "--kept-frames-only",
+        action="store_true",
+        help="render and track only the 12 kept frames of the 30 (2.5x faster)",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/probe"), help="output folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tactinsert import atomic_io
+    from tactinsert.probe import ProbeConfig, markdown, run_probe
+
+    objs = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+    if args.attempts < 8 * len(objs):
+        raise ValueError(
+            f"--attempts: expected at least 8 per object ({8 * len(objs)}), got {args.attempts}"
+        )
+    cfg = ProbeConfig(
+        attempts=args.attempts,
+        env=args.env,
+        objects=objs,
+        seed=args.seed,
+        render_all_frames=not args.kept_frames_only,
+    )
+    res = run_probe(cfg, progress=not args.no_progress)
+    atomic_io.write_json(args.out / "probe.json", res)
+    md = markdown(res)
+    atomic_io.write_text(args.out / "probe.md", md)
+    print(md, end="")
+    print(
+        f"wrote {args.out / 'probe.json'} and {args.out / 'probe.md'} ({res['attempts_per_s']:.1f} attempts/s)"
+    )
+    return 0

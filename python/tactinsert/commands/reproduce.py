@@ -1,0 +1,69 @@
+"""``tactinsert reproduce``: train the five policies of Table I, evaluate, compare, plot."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from tactinsert import paper
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="train and evaluate the five policies of Table I; resumes a half-finished run",
+        description=(
+            "Train RL*, SL, RL without curriculum, RL RGB and RL F/T, evaluate each on the eight "
+            "objects with the paper's protocol and write our Table I beside the paper's, with "
+            "plots. Rerunning with the same --out resumes: finished steps are skipped and an "
+            "interrupted training continues from its checkpoint. --quick is the make-demo job: "
+            "RL* on a reduced budget against its untrained bootstrap on the training objects."
+        ),
+    )
+    p.add_argument("--quick", action="store_true", help="reduced budget (the make demo job)")
+    p.add_argument("--out", type=Path, default=None, help="runs/reproduce (runs/demo with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="seed of training and evaluation (0)")
+    p.add_argument("--trials", type=int, default=None, help="trials per object (250; 25 quick)")
+    p.add_argument(
+        "--policies",
+        default=None,
+        help="comma-separated subset of rl_star,sl,rl_no_curriculum,rl_rgb,rl_ft (default all)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tactinsert.reproduce import ReproduceConfig, reproduce
+
+    if args.quick:
+        cfg = ReproduceConfig.quick_preset(out=args.out, seed=args.seed)
+    else:
+        cfg = ReproduceConfig(out=args.out or Path("runs/reproduce"), seed=args.seed)
+    if args.trials is not None:
+        cfg.trials = args.trials
+    if args.policies:
+        names = tuple(n.strip() for n in args.policies.split(",") if n.strip())
+        bad = [n for n in names if n not in paper.POLICIES]
+        if bad or not names:
+            raise ValueError(
+                f"--policies: unknown {bad}; expected from {', '.join(paper.POLICIES)}"
+            )
+        cfg.policies = names
+    cfg.progress = not args.no_progress
+    t0 = time.perf_counter()
+    res = reproduce(cfg)
+    print()
+    print(res.table_md)
+    if res.margin is not None:
+        m = res.margin
+        print(
+            f"learning: RL* {m['rl_star']:.1f} % vs untrained bootstrap {m['bootstrap']:.1f} % "
+            f"on the training objects, margin {m['margin_points']:+.1f} points"
+            + (f" (McNemar p = {m['p_value']:.3g})" if "p_value" in m else "")
+        )
+    print(f"wall time {time.perf_counter() - t0:.0f} s")
+    for key, path in res.paths.items():
+        print(f"{key:<18} {path}")
+    return 0

@@ -1,0 +1,198 @@
+"""The probe: does the tactile signal carry the pose error? (The paper's premise, before any RL.)
+
+Collect random single attempts in an environment (by default the hole) over the training
+objects, each at an error drawn uniformly in the training ranges with a fresh grasp, keep the
+observation of the attempt in all three modes (flow, rgb, ft), and fit a ridge regressor per
+object and mode from the (pooled, standardised) observation to the true error (x, y, theta).
+A fourth row, ``truth``, fits the same regressor to the simulator's own in-grasp motion (slip
+and 6-DoF deflection at the 30 frame times): how much of the error the physics of one attempt
+reveals at all to a linear readout, the ceiling for the tactile modes.
+Report the held-out R^2 per object, mode and axis, and how often the slip detector's blocked
+decision agrees with the simulator's truth.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+MODES = ("flow", "rgb", "ft", "truth")  # truth: the simulator's in-grasp motion (a ceiling)
+FLOW_FEATURE_CLIP = 20.0  # px: tracker outliers (lost markers) would dominate a linear fit
+AXES = ("x", "y", "theta")
+
+
+def _training_objects() -> tuple[str, ...]:
+    from tactinsert.objects import TRAINING_OBJECTS
+
+    return tuple(TRAINING_OBJECTS)
+
+
+@dataclass
+class ProbeConfig:
+    attempts: int = 2000
+    env: str = "hole"
+    objects: tuple[str, ...] = field(default_factory=_training_objects)
+    xy_range: float = 0.006
+    theta_range: float = math.radians(10.0)
+    seed: int = 0
+    test_fraction: float = 0.25
+    alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+    render_all_frames: bool = True  # False: render and track only the 12 kept frames (faster)
+
+
+def pooled_features(obs: np.ndarray, mode: str) -> np.ndarray:
+    """A small feature vector of an observation: flow/rgb average-pooled 4x4 over the grid
+    (flow clipped to +-FLOW_FEATURE_CLIP px first); ft and truth as they are."""
+    if mode in ("ft", "truth"):
+        return obs.astype(np.float64).reshape(-1)
+    x = obs.astype(np.float64)
+    if mode == "flow":
+        x = np.clip(x, -FLOW_FEATURE_CLIP, FLOW_FEATURE_CLIP)
+    f, c, h, w = x.shape
+    x = x.reshape(f, c, h // 4, 4, w // 4, 4).mean(axis=(3, 5))
+    return x.reshape(-1)
+
+
+def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
+    """``attempts`` random attempts: features per mode, errors, object ids, decisions."""
+    from tactinsert.env import InsertionEnv
+
+    env = InsertionEnv(
+        env=cfg.env,
+        objects=cfg.objects,
+        obs_mode="flow",
+        xy_range=cfg.xy_range,
+        theta_range=cfg.theta_range,
+    )
+    feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
+    errors, obj_ids, blocked, truth, unstable = [], [], [], [], []
+    t0 = time.perf_counter()
+    for i in range(cfg.attempts):
+        obj = cfg.objects[i % len(cfg.objects)]
+        _, info = env.reset(seed=cfg.seed if i == 0 else None, options={"object": obj})
+        res = env.last_attempt
+        assert res is not None
+        for m in MODES[:3]:
+            feats[m].append(pooled_features(env.observation_for(res, m), m))
+        # the physics itself: slip and the 6-DoF in-grasp motion at the 30 frame times
+        feats["truth"].append(pooled_features(res.record.deflection, "truth"))
+        errors.append(info["error"])
+        obj_ids.append(cfg.objects.index(obj))
+        blocked.append(info["blocked"])
+        truth.append(info["blocked_truth"])
+        unstable.append(info["unstable"])
+        if progress and (i + 1) % 200 == 0:
+            rate = (i + 1) / (time.perf_counter() - t0)
+            print(f"probe: {i + 1}/{cfg.attempts} attempts ({rate:.1f}/s)", flush=True)
+    out = {f"feat_{m}": np.stack(v) for m, v in feats.items()}
+    out.update(
+        error=np.stack(errors),
+        object=np.asarray(obj_ids),
+        blocked=np.asarray(blocked, dtype=bool),
+        blocked_truth=np.asarray(truth, dtype=bool),
+        unstable=np.asarray(unstable, dtype=bool),
+    )
+    return out
+
+
+def ridge_fit(
+    x: np.ndarray, y: np.ndarray, alpha: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ridge on standardised features (clipped to +-5 sd: robust to outliers); returns (mean,
+    scale, weights, intercept). Dual form (features >> samples)."""
+    mu = x.mean(axis=0)
+    sd = x.std(axis=0)
+    sd[sd < 1e-9] = 1.0
+    z = np.clip((x - mu) / sd, -5.0, 5.0)
+    ym = y.mean(axis=0)
+    k = z @ z.T
+    a = np.linalg.solve(k + alpha * np.eye(len(z)), y - ym)
+    return mu, sd, z.T @ a, ym
+
+
+def ridge_predict(
+    model: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], x: np.ndarray
+) -> np.ndarray:
+    mu, sd, w, b = model
+    return np.clip((x - mu) / sd, -5.0, 5.0) @ w + b
+
+
+def r2(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    ss_res = ((y - p) ** 2).sum(axis=0)
+    ss_tot = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+    return 1.0 - ss_res / np.maximum(ss_tot, 1e-30)
+
+
+def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
+    """Held-out R^2 per object, mode and axis (alpha picked on a validation split of the train)."""
+    rng = np.random.default_rng(cfg.seed)
+    results: dict[str, Any] = {}
+    for oi, obj in enumerate(cfg.objects):
+        idx = np.flatnonzero((data["object"] == oi) & ~data["unstable"])
+        idx = rng.permutation(idx)
+        if len(idx) < 8:
+            raise ValueError(f"probe: {obj} has {len(idx)} usable attempts; need at least 8")
+        n_test = max(2, int(round(len(idx) * cfg.test_fraction)))
+        test, train = idx[:n_test], idx[n_test:]
+        n_val = max(2, len(train) // 5)
+        val, fit = train[:n_val], train[n_val:]
+        y = data["error"]
+        results[obj] = {"n_train": int(len(train)), "n_test": int(len(test))}
+        for m in MODES:
+            x = data[f"feat_{m}"]
+            best = max(
+                cfg.alphas,
+                key=lambda a, x=x: float(
+                    r2(y[val], ridge_predict(ridge_fit(x[fit], y[fit], a), x[val])).mean()
+                ),
+            )
+            model = ridge_fit(x[train], y[train], best)
+            score = r2(y[test], ridge_predict(model, x[test]))
+            results[obj][m] = {
+                "alpha": best,
+                **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
+            }
+    b, t = data["blocked"], data["blocked_truth"]
+    results["slip_detector"] = {
+        "agreement": float((b == t).mean()) if len(b) else float("nan"),
+        "true_blocked": int((b & t).sum()),
+        "true_inserted": int((~b & ~t).sum()),
+        "false_blocked": int((b & ~t).sum()),
+        "missed_blocked": int((~b & t).sum()),
+        "unstable": int(data["unstable"].sum()),
+    }
+    return results
+
+
+def run_probe(cfg: ProbeConfig, progress: bool = False) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    data = collect(cfg, progress=progress)
+    t1 = time.perf_counter()
+    res = fit_and_score(data, cfg)
+    cfg_d = asdict(cfg)
+    res["config"] = cfg_d
+    res["collect_s"] = t1 - t0
+    res["attempts_per_s"] = cfg.attempts / max(t1 - t0, 1e-9)
+    return res
+
+
+def markdown(res: dict[str, Any]) -> str:
+    """The R^2 table and the detector agreement as markdown."""
+    objs = [k for k in res if isinstance(res[k], dict) and "n_test" in res[k]]
+    lines = ["| object | mode | R^2 x | R^2 y | R^2 theta |", "|---|---|---|---|---|"]
+    for o in objs:
+        for m in MODES:
+            s = res[o][m]
+            lines.append(f"| {o} | {m} | {s['x']:.3f} | {s['y']:.3f} | {s['theta']:.3f} |")
+    sd = res["slip_detector"]
+    lines.append("")
+    lines.append(
+        f"Slip detector vs simulator truth: agreement {sd['agreement']:.3f} (blocked both {sd['true_blocked']}, "
+        f"inserted both {sd['true_inserted']}, detector-only blocked {sd['false_blocked']}, "
+        f"missed blocked {sd['missed_blocked']}; unstable {sd['unstable']})."
+    )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,422 @@
+"""The robot behind a small interface, and its MuJoCo implementation.
+
+A ``Robot`` grasps an object (with the grasp variations of the paper: height, force, in-grasp
+pose noise), moves it above the target at a planar pose, and descends for one insertion attempt,
+returning what happened during the contact window: the object's pose in each finger pad's frame
+at the tactile frame times, the wrist force/torque stream, and (for a simulator) the truth.
+Real hardware implements the same methods; the truth fields are then ``None``.
+
+``MujocoRobot`` simulates only the descent (the free lift and move are teleports): the hand is a
+mocap body driven down at ``DescentConfig.speed``; the object follows through the compliant
+grasp of ``tactinsert.scenes``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from tactinsert import scenes
+
+# ---------------------------------------------------------------- small rigid-transform helpers
+
+
+def quat_from_axis_angle(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    return np.concatenate([[math.cos(angle / 2)], a * math.sin(angle / 2)])
+
+
+def mat_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix."""
+    import mujoco
+
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=np.float64).reshape(9))
+    return q if q[0] >= 0 else -q
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def transform(r: np.ndarray, p: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = p
+    return t
+
+
+def pose7(t: np.ndarray) -> np.ndarray:
+    """``[x, y, z, qw, qx, qy, qz]`` of a 4x4 transform."""
+    return np.concatenate([t[:3, 3], mat_to_quat(t[:3, :3])])
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+# Pad frames in the hand frame (rotation part): +z is the gel's outward normal toward the
+# object, +x along image columns, +y along image rows (pointing down, world -z, in both).
+PAD_ROTATIONS = (
+    np.array(
+        [[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]]
+    ).T,  # pad 0 at +y: x=-X, y=-Z, z=-Y
+    np.array(
+        [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]
+    ).T,  # pad 1 at -y: x=+X, y=-Z, z=+Y
+)
+
+
+# ---------------------------------------------------------------- data of the interface
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One grasp: where the pads hold the object and how hard (the paper's grasp variations)."""
+
+    force: float = 10.0  # N, squeezing force of the jaw
+    height_offset: float = 0.0  # m, pads above the object's nominal grasp height
+    x_offset: float = 0.0  # m, pads' centre along the hand x axis, in the object frame
+    tilt: float = 0.0  # rad, object rotation about the pads' normal (in-plane grasp noise)
+
+
+@dataclass(frozen=True)
+class GraspVariation:
+    """Ranges of the per-episode grasp variations (uniform)."""
+
+    force: tuple[float, float] = (6.0, 14.0)  # N
+    height_offset: float = 0.004  # m, +-
+    x_offset: float = 0.001  # m, +-
+    tilt: float = math.radians(2.0)  # rad, +-
+
+    def sample(self, rng: np.random.Generator) -> Grasp:
+        return Grasp(
+            force=float(rng.uniform(*self.force)),
+            height_offset=float(rng.uniform(-self.height_offset, self.height_offset)),
+            x_offset=float(rng.uniform(-self.x_offset, self.x_offset)),
+            tilt=float(rng.uniform(-self.tilt, self.tilt)),
+        )
+
+
+@dataclass(frozen=True)
+class DescentConfig:
+    """The descent of one attempt and what is recorded during it."""
+
+    start_gap: float = 0.0005  # m, object bottom above the fixture top when the descent starts
+    speed: float = 0.012  # m/s, the hand's downward speed (an industrial arm's insertion speed)
+    duration: float = 0.5  # s, the recorded contact window
+    n_frames: int = 30  # tactile frames per sensor (60 fps over 0.5 s)
+    n_ft: int = 120  # force/torque samples over the window
+    insert_depth: float = 0.004  # m below the fixture top that counts as inserted
+    slip_threshold: float = 0.0003  # m of slip in the grasp that the truth calls a slip
+    gel_normal_stiffness: float = 12500.0  # N/m: grasp force -> initial gel indentation
+    max_deflection: float = 0.02  # m; larger in-grasp motion flags the simulation unstable
+    max_rotation: float = math.radians(30.0)
+
+
+@dataclass
+class DescentRecord:
+    """What one descent produced (robot side; the tactile images come from a TactileSensor)."""
+
+    frame_times: np.ndarray  # (F,) s
+    pad_poses: np.ndarray  # (F, P, 7) object pose in each pad frame at the frame times
+    grasp_pad_poses: np.ndarray  # (P, 7) object pose in each pad frame when the grasp formed
+    # (N, 6) wrist Fx, Fy, Fz, Tx, Ty, Tz in the hand frame (N, N m), tared on the first sample:
+    # the force the arm exerts on the hand, so a blocked descent reads Fz < 0
+    ft: np.ndarray
+    deflection: np.ndarray | None = (
+        None  # (F, 7) slip z, obj x, y, z, rx, ry, rz in the hand frame (sim)
+    )
+    inserted: bool | None = None  # truth: the object reached the insertion depth
+    slip_truth: bool | None = None  # truth: the object slipped in the grasp
+    depth: float | None = None  # m, how far the object bottom went below the fixture top
+    unstable: bool = False  # the simulation blew up (NaN, bad accelerations, wild deflection)
+    physics_s: float = 0.0  # wall time of the physics
+
+
+class Robot(Protocol):
+    """What the attempt loop needs from a robot (simulated or real)."""
+
+    n_pads: int
+
+    def grasp(self, object_name: str, grasp: Grasp) -> None:
+        """Pick ``object_name`` with this grasp (resets any in-grasp motion)."""
+
+    def hand_from_object_planar(self) -> tuple[float, float]:
+        """(x, y) of the object's frame origin in the hand frame (the grasp's planar offset)."""
+
+    def rest_pad_poses(self) -> np.ndarray:
+        """(P, 7) object pose in each pad frame with the grasp at rest (no external contact)."""
+
+    def attempt(self, hand_pose: np.ndarray) -> DescentRecord:
+        """Move above the target at hand pose ``(x, y, yaw)`` (target frame) and descend once."""
+
+
+# ---------------------------------------------------------------- MuJoCo implementation
+
+
+@dataclass
+class _Compiled:
+    model: object  # mujoco.MjModel
+    data: object  # mujoco.MjData
+    mesh_offset: np.ndarray  # 4x4: the compiled geom frame in the object frame
+    geom_id: int
+    body_id: int
+    hand_mocap: int
+    obj_qpos: np.ndarray  # (6,) qpos addresses of obj_x..obj_rz
+    ft_force: int
+    ft_torque: int
+    y_extent: tuple[float, float]  # object footprint's (min y, max y)
+    vertices: np.ndarray  # (N, 3) the collision mesh's vertices in the object frame
+    grasp_height: float
+
+
+@dataclass
+class MujocoRobot:
+    """The simulated cell: one compiled model per (env, object), built on first use and kept."""
+
+    env: str = "hole"
+    physics: scenes.GraspPhysics = field(default_factory=scenes.GraspPhysics)
+    descent: DescentConfig = field(default_factory=DescentConfig)
+    n_pads: int = 2
+
+    def __post_init__(self) -> None:
+        self._cache: dict[tuple[str, str], _Compiled] = {}
+        self._obj: str | None = None
+        self._grasp = Grasp()
+        self._g_obj = np.eye(4)  # object frame in the hand frame at rest
+        self._pads = [np.eye(4), np.eye(4)]  # pad frames in the hand frame
+        self._slip_force = 0.0  # N, friction limit of the grasp along the hand z axis
+        self._bottom = 0.0  # m, lowest point of the held object in the hand frame
+
+    # -- models
+    def set_env(self, env: str) -> None:
+        scenes._check_env(env)
+        self.env = env
+
+    def _compiled(self, object_name: str) -> _Compiled:
+        key = (self.env, object_name)
+        if key not in self._cache:
+            import mujoco
+
+            from tactinsert import objects
+
+            model = scenes.build_model(self.env, object_name, self.physics)
+            data = mujoco.MjData(model)
+            gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "object")
+            # the grasp rewrites this geom's pose at run time: no same-frame shortcut for it
+            model.geom_sameframe[gid] = 0
+            bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+            hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand")
+            spec = objects.get_object(object_name)
+            gh = float(spec.grasp_height)
+            t_geom = transform(quat_to_mat(model.geom_quat[gid]), model.geom_pos[gid].copy())
+            nominal = transform(np.eye(3), np.array([0.0, 0.0, -gh]))
+            mesh_offset = np.linalg.inv(nominal) @ t_geom
+
+            def jq(name: str) -> int:
+                return int(
+                    model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]
+                )
+
+            fp = objects.footprint(object_name)
+            self._cache[key] = _Compiled(
+                model=model,
+                data=data,
+                mesh_offset=mesh_offset,
+                geom_id=gid,
+                body_id=bid,
+                hand_mocap=int(model.body_mocapid[hand]),
+                obj_qpos=np.array(
+                    [jq(n) for n in ("obj_x", "obj_y", "obj_z", "obj_rx", "obj_ry", "obj_rz")]
+                ),
+                ft_force=int(
+                    model.sensor_adr[
+                        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "ft_force")
+                    ]
+                ),
+                ft_torque=int(
+                    model.sensor_adr[
+                        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "ft_torque")
+                    ]
+                ),
+                y_extent=(float(fp[:, 1].min()), float(fp[:, 1].max())),
+                vertices=np.asarray(
+                    objects.mesh(object_name, scenes.MESH_SEGMENTS)[0], dtype=np.float64
+                ),
+                grasp_height=gh,
+            )
+        return self._cache[key]
+
+    @property
+    def compiled_models(self) -> int:
+        return len(self._cache)
+
+    # -- grasp
+    def grasp(self, object_name: str, grasp: Grasp) -> None:
+        c = self._compiled(object_name)
+        self._obj = object_name
+        self._grasp = grasp
+        q = np.array([grasp.x_offset, 0.0, c.grasp_height + grasp.height_offset])
+        r = rot_y(grasp.tilt)
+        self._g_obj = transform(r, -r @ q)
+        # lowest point of the object below the hand origin at rest (the descent starts above it)
+        self._bottom = float((c.vertices @ self._g_obj[:3, :3].T + self._g_obj[:3, 3])[:, 2].min())
+        t_geom = self._g_obj @ c.mesh_offset
+        c.model.geom_pos[c.geom_id] = t_geom[:3, 3]
+        c.model.geom_quat[c.geom_id] = mat_to_quat(t_geom[:3, :3])
+        self._slip_force = self.physics.grip_friction * 2.0 * grasp.force
+        delta = float(np.clip(grasp.force / self.descent.gel_normal_stiffness, 0.0002, 0.0015))
+        ymin, ymax = c.y_extent
+        self._pads = [
+            transform(PAD_ROTATIONS[0], np.array([0.0, ymax - delta, 0.0])),
+            transform(PAD_ROTATIONS[1], np.array([0.0, ymin + delta, 0.0])),
+        ]
+
+    def hand_from_object_planar(self) -> tuple[float, float]:
+        return float(self._g_obj[0, 3]), float(self._g_obj[1, 3])
+
+    def object_in_hand(self) -> np.ndarray:
+        """4x4 pose of the object frame in the hand frame at rest (after ``grasp``)."""
+        return self._g_obj.copy()
+
+    def rest_pad_poses(self) -> np.ndarray:
+        return np.stack([pose7(np.linalg.inv(p) @ self._g_obj) for p in self._pads])
+
+    def pad_frames(self) -> list[np.ndarray]:
+        """4x4 pad frames in the hand frame (after ``grasp``)."""
+        return [p.copy() for p in self._pads]
+
+    # -- attempt
+    def attempt(self, hand_pose: np.ndarray) -> DescentRecord:
+        import time
+
+        import mujoco
+
+        if self._obj is None:
+            raise RuntimeError("grasp() must be called before attempt()")
+        c = self._compiled(self._obj)
+        m, d, cfg = c.model, c.data, self.descent
+        x, y, yaw = (float(v) for v in hand_pose)
+        t0 = time.perf_counter()
+        mujoco.mj_resetData(m, d)
+        r_hand = rot_z(yaw)
+        z0 = scenes.FIXTURE_HEIGHT + cfg.start_gap - self._bottom
+        d.mocap_pos[c.hand_mocap] = (x, y, z0)
+        d.mocap_quat[c.hand_mocap] = mat_to_quat(r_hand)
+        mujoco.mj_forward(m, d)
+        dt = float(m.opt.timestep)
+        n_steps = int(round(cfg.duration / dt))
+        frame_steps = np.clip(
+            np.round(np.arange(1, cfg.n_frames + 1) * cfg.duration / cfg.n_frames / dt).astype(int)
+            - 1,
+            0,
+            n_steps - 1,
+        )
+        ft_steps = np.clip(
+            np.round(np.arange(1, cfg.n_ft + 1) * cfg.duration / cfg.n_ft / dt).astype(int) - 1,
+            0,
+            n_steps - 1,
+        )
+        qadr = c.obj_qpos
+        zq = int(c.obj_qpos[2])
+        k_z = float(self.physics.k_shear)
+        f_max = self._slip_force
+        anchor = 0.0
+        m.qpos_spring[zq] = 0.0
+        defl = np.empty((n_steps, 7))
+        body_pos = np.empty((n_steps, 3))
+        body_mat = np.empty((n_steps, 9))
+        hand_z = np.empty(n_steps)
+        ft = np.empty((n_steps, 6))
+        unstable = False
+        bad0 = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        fa, ta = c.ft_force, c.ft_torque
+        for k in range(n_steps):
+            zk = z0 - cfg.speed * (k + 1) * dt
+            d.mocap_pos[c.hand_mocap, 2] = zk
+            mujoco.mj_step(m, d)
+            # elasto-plastic grip: past the friction limit the anchor follows (the object slips)
+            qz = float(d.qpos[zq])
+            f = k_z * (qz - anchor)
+            if abs(f) > f_max:
+                anchor = qz - math.copysign(f_max / k_z, f)
+                m.qpos_spring[zq] = anchor
+            hand_z[k] = zk
+            defl[k, 0] = anchor
+            defl[k, 1:] = d.qpos[qadr]
+            body_pos[k] = d.xpos[c.body_id]
+            body_mat[k] = d.xmat[c.body_id]
+            ft[k, :3] = d.sensordata[fa : fa + 3]
+            ft[k, 3:] = d.sensordata[ta : ta + 3]
+            if not (math.isfinite(qz) and abs(qz) < 1.0):
+                unstable = True
+                break
+        m.qpos_spring[zq] = 0.0
+        if unstable or not np.isfinite(d.qpos).all():
+            unstable = True
+            defl[k + 1 :] = np.nan
+            body_pos[k + 1 :] = np.nan
+        if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > bad0:
+            unstable = True
+        if not unstable and (
+            np.abs(defl[:, 1:4]).max() > cfg.max_deflection
+            or np.abs(defl[:, 4:]).max() > cfg.max_rotation
+        ):
+            unstable = True
+        physics_s = time.perf_counter() - t0
+        if unstable:
+            defl = np.nan_to_num(defl, nan=0.0, posinf=0.0, neginf=0.0)
+            body_pos = np.nan_to_num(body_pos)
+            body_mat = np.nan_to_num(body_mat)
+            ft = np.nan_to_num(ft)
+
+        # object frame in the hand frame at each recorded frame: inv(T_w_hand) T_w_body G_body_obj
+        # the object body is the grasp frame; the object frame sits at self._g_obj in it
+        t_w_hand_r = r_hand
+        pads_inv = [np.linalg.inv(p) for p in self._pads]
+        pad_poses = np.empty((cfg.n_frames, self.n_pads, 7))
+        for i, k in enumerate(frame_steps):
+            hand_p = np.array([x, y, hand_z[k]])
+            t_hand_body = transform(
+                t_w_hand_r.T @ body_mat[k].reshape(3, 3), t_w_hand_r.T @ (body_pos[k] - hand_p)
+            )
+            t_hand_obj = t_hand_body @ self._g_obj
+            for p in range(self.n_pads):
+                pad_poses[i, p] = pose7(pads_inv[p] @ t_hand_obj)
+        grasp_pad = self.rest_pad_poses()
+        # object bottom (frame origin) world height at the end
+        t_w_body_end = transform(body_mat[-1].reshape(3, 3), body_pos[-1])
+        obj_z = float((t_w_body_end @ self._g_obj)[2, 3])
+        depth = scenes.FIXTURE_HEIGHT - obj_z
+        ft_s = ft[ft_steps] - ft[0]  # tared on the first sample (free hanging, before contact)
+        slip = float(np.abs(defl[:, 0]).max())
+        return DescentRecord(
+            frame_times=(frame_steps + 1) * dt,
+            pad_poses=pad_poses,
+            grasp_pad_poses=grasp_pad,
+            ft=ft_s,
+            deflection=defl[frame_steps],
+            inserted=bool(depth >= cfg.insert_depth) and not unstable,
+            slip_truth=bool(slip > cfg.slip_threshold),
+            depth=depth,
+            unstable=unstable,
+            physics_s=physics_s,
+        )

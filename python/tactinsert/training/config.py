@@ -1,0 +1,300 @@
+"""Every hyperparameter of a training run, one dataclass per concern, and the named configs.
+
+Named configs (``get_config(name)``): ``rl_star`` (the paper's RL*: flow, bootstrap, frozen actor,
+curriculum), ``sl`` (the SL baseline), ``rl_no_curriculum`` (hole only), ``rl_rgb`` (RGB input),
+``rl_ft`` (F/T input and actor, hole directly). ``NAME_quick`` (or ``quick=True``) is the same
+procedure at a demo-sized budget with SMALLER networks than the paper's (see ``QUICK_NETWORK``);
+the full configs keep the paper's architecture.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from tactinsert.agents.sl import RegressionConfig
+from tactinsert.agents.td3 import TD3Config
+
+TRAINING_OBJECTS = ("cylinder", "hexagon", "ellipse", "cuboid")
+
+
+@dataclass
+class EnvConfig:
+    """Which env and how: ``backend`` "sim" is ``tactinsert/Insertion-v0``, "fake" the synthetic
+    stand-in of ``tactinsert.training.fake_env`` (tests and benchmarks of the trainer alone)."""
+
+    backend: str = "sim"
+    obs_mode: str = "flow"  # "flow" | "rgb" | "ft"
+    objects: tuple[str, ...] = TRAINING_OBJECTS
+    xy_range: float = 0.006  # m, training error range (paper: +-6 mm)
+    theta_range: float = math.radians(10.0)  # rad (paper: +-10 deg)
+    kwargs: dict[str, Any] = field(default_factory=dict)  # extra env kwargs (sensor, physics)
+
+
+@dataclass
+class NetworkConfig:
+    """Size knobs of the actor and critic. Defaults are the paper's tactile actor; ``actor`` is
+    "tactile" (CNN + LSTM + MLP) or "ft" (LSTM + MLP)."""
+
+    actor: str = "tactile"
+    conv_channels: tuple[int, ...] = (32, 64, 64, 64)
+    conv_kernels: tuple[int, ...] = (5, 3, 3, 3)  # the paper's kernels
+    conv_strides: tuple[int, ...] = (2, 2, 1, 2)
+    features: int = 512  # per-frame CNN features (paper: 512)
+    lstm_hidden: int = 512  # paper: 2 layers of 512
+    lstm_layers: int = 2
+    mlp_hidden: tuple[int, ...] = (512, 256)  # paper: 512, 256
+    critic_hidden: tuple[int, ...] = (256, 256)  # "a small MLP" of (error, action)
+
+
+# The paper's F/T actor is "a smaller RNN + MLP"; these are our sizes for it.
+FT_NETWORK = NetworkConfig(actor="ft", lstm_hidden=128, lstm_layers=2, mlp_hidden=(128, 64))
+# Demo-sized networks of the quick variants (NOT the paper's sizes; chosen for CPU speed).
+QUICK_NETWORK = NetworkConfig(
+    conv_channels=(16, 32, 32, 32), features=128, lstm_hidden=128, mlp_hidden=(128, 64)
+)
+QUICK_FT_NETWORK = NetworkConfig(actor="ft", lstm_hidden=64, lstm_layers=1, mlp_hidden=(64, 64))
+
+
+@dataclass
+class BootstrapConfig:
+    """The SL bootstrap of the actor: random-policy attempts in ``env``, regression of the error."""
+
+    enabled: bool = True
+    env: str = "line_wall"
+    attempts: int = 300  # paper: 300 data points of a random policy in the first environment
+    heldout_attempts: int = 60  # extra attempts, only to measure the bootstrap's effect
+    add_to_replay: bool = True  # the random transitions also seed the replay buffer
+    regression: RegressionConfig = field(default_factory=RegressionConfig)
+
+
+@dataclass
+class StageConfig:
+    """One curriculum stage: an env, the objects drawn in it, a stop threshold and a budget.
+
+    The paper gives no threshold value; 8.0 is ours. With ``tactinsert.reward`` (e in mm and
+    degrees, P = 1, R_s = 10) an episode that inserts in 2-3 attempts from a typical initial
+    error (e of 6-8) earns about 12-14, a failure less than 0, and one that inserts at the reset
+    attempt 0. The paper's "std below one" rarely holds at this scale (the initial error alone
+    varies by several units), so in practice the stage budgets end most stages.
+    """
+
+    env: str
+    objects: tuple[str, ...]
+    budget: int | None = None  # attempts; None: no stage limit (only the total budget)
+    threshold: float = 8.0  # stop rule: mean episode reward of the last window above this ...
+
+
+@dataclass
+class CurriculumConfig:
+    """The stages in order and the stop rule shared by all of them."""
+
+    stages: tuple[StageConfig, ...] = ()
+    window: int = 30  # episodes in the stop rule's window (paper: 30)
+    max_std: float = 1.0  # ... and the std of those rewards below this (paper: below one)
+    stop_at_last_stage: bool = True  # the stop rule in the last stage ends training
+
+
+@dataclass
+class ExplorationConfig:
+    """How the actor acts and when it learns."""
+
+    noise: float = 0.1  # Gaussian exploration noise std, action units
+    frozen_episodes: int = 50  # paper: the actor is frozen for the first 50 episodes
+    learning_starts: int = 64  # transitions in the replay before updates start
+    updates_per_attempt: int = 1
+
+
+@dataclass
+class SLConfig:
+    """The SL baseline: random-policy data in each env, then the error regression."""
+
+    envs: tuple[str, ...] = ("line_wall", "corner_wall", "u_wall", "hole")
+    attempts_per_env: int = 300
+    heldout_attempts: int = 100
+    regression: RegressionConfig = field(default_factory=lambda: RegressionConfig(epochs=40))
+
+
+@dataclass
+class RunConfig:
+    """Bookkeeping: devices, threads, logs and checkpoints."""
+
+    device: str = "cpu"
+    # torch intra-op threads (0: torch's default). 1 because on the shared 2-core machine two
+    # threads oversubscribe the cores and an update became 2-6x slower (docs/benchmarks.md).
+    torch_threads: int = 1
+    checkpoint_every: int = 10  # episodes
+    tensorboard: bool = True
+    replay_capacity: int = 0  # transitions; 0: the budget plus the bootstrap attempts
+
+
+@dataclass
+class TrainConfig:
+    """A complete, resolvable training configuration."""
+
+    name: str = "rl_star"
+    algo: str = "td3"  # "td3" | "sl"
+    seed: int = 0  # seeds torch, the trainer's numpy RNG and (per episode) the env
+    budget: int = 3000  # total RL attempts (paper: about 3000); bootstrap attempts not counted
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    sl: SLConfig = field(default_factory=SLConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        return _from_dict(cls, d)
+
+
+def _from_dict(tp: Any, value: Any) -> Any:
+    """Rebuild nested dataclasses and tuples from ``asdict``/JSON output, by the field types."""
+    if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+        hints = typing.get_type_hints(tp)
+        names = {f.name for f in dataclasses.fields(tp)}
+        unknown = set(value) - names
+        if unknown:
+            raise ValueError(f"config: unknown keys {sorted(unknown)} for {tp.__name__}")
+        return tp(**{k: _from_dict(hints[k], v) for k, v in value.items()})
+    origin = typing.get_origin(tp)
+    if origin in (types.UnionType, typing.Union):
+        if value is None:
+            return None
+        inner = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _from_dict(inner[0], value)
+    if origin is tuple and isinstance(value, list | tuple):
+        args = typing.get_args(tp)
+        item = args[0] if args else Any
+        return tuple(_from_dict(item, v) for v in value)
+    return value
+
+
+# -- the named configs -----------------------------------------------------------------------
+
+
+def curriculum_stages(
+    objects: tuple[str, ...] = TRAINING_OBJECTS, scale: float = 1.0
+) -> tuple[StageConfig, ...]:
+    """The paper's curriculum: line wall with objects added one by one, then corner, U, hole.
+
+    Stage budgets (attempts) sum to 2000 at ``scale=1``; the hole stage runs until the total budget.
+    """
+
+    def b(n: int) -> int:
+        return max(1, round(n * scale))
+
+    line = tuple(
+        StageConfig("line_wall", objects[: i + 1], budget=b(200)) for i in range(len(objects))
+    )
+    line = line[:-1] + (dataclasses.replace(line[-1], budget=b(400)),)
+    return line + (
+        StageConfig("corner_wall", objects, budget=b(400)),
+        StageConfig("u_wall", objects, budget=b(600)),
+        StageConfig("hole", objects, budget=None),
+    )
+
+
+def hole_only(objects: tuple[str, ...] = TRAINING_OBJECTS) -> tuple[StageConfig, ...]:
+    return (StageConfig("hole", objects, budget=None),)
+
+
+def _rl_star() -> TrainConfig:
+    return TrainConfig(name="rl_star", curriculum=CurriculumConfig(stages=curriculum_stages()))
+
+
+def _sl() -> TrainConfig:
+    return TrainConfig(
+        name="sl",
+        algo="sl",
+        budget=sum_sl_attempts(SLConfig()),
+        bootstrap=BootstrapConfig(enabled=False),
+        curriculum=CurriculumConfig(stages=hole_only()),
+    )
+
+
+def sum_sl_attempts(sl: SLConfig) -> int:
+    return sl.attempts_per_env * len(sl.envs)
+
+
+def _rl_no_curriculum() -> TrainConfig:
+    return TrainConfig(name="rl_no_curriculum", curriculum=CurriculumConfig(stages=hole_only()))
+
+
+def _rl_rgb() -> TrainConfig:
+    return TrainConfig(
+        name="rl_rgb",
+        env=EnvConfig(obs_mode="rgb"),
+        curriculum=CurriculumConfig(stages=curriculum_stages()),
+    )
+
+
+def _rl_ft() -> TrainConfig:
+    return TrainConfig(
+        name="rl_ft",
+        env=EnvConfig(obs_mode="ft"),
+        network=dataclasses.replace(FT_NETWORK),
+        curriculum=CurriculumConfig(stages=hole_only()),
+    )
+
+
+CONFIGS = {
+    "rl_star": _rl_star,
+    "sl": _sl,
+    "rl_no_curriculum": _rl_no_curriculum,
+    "rl_rgb": _rl_rgb,
+    "rl_ft": _rl_ft,
+}
+QUICK_BUDGET = 300
+
+
+def quick(cfg: TrainConfig, budget: int = QUICK_BUDGET) -> TrainConfig:
+    """The demo-sized variant: same procedure, smaller budgets and networks (not the paper's)."""
+    ratio = budget / cfg.budget
+    net = QUICK_FT_NETWORK if cfg.network.actor == "ft" else QUICK_NETWORK
+    stages = cfg.curriculum.stages
+    if len(stages) > 1:
+        stages = curriculum_stages(cfg.env.objects, scale=ratio)
+    sl = dataclasses.replace(cfg.sl, attempts_per_env=60, heldout_attempts=20)
+    return dataclasses.replace(
+        cfg,
+        name=cfg.name + "_quick",
+        budget=sum_sl_attempts(sl) if cfg.algo == "sl" else budget,
+        network=dataclasses.replace(net),
+        bootstrap=dataclasses.replace(
+            cfg.bootstrap,
+            attempts=100,
+            heldout_attempts=30,
+            regression=RegressionConfig(epochs=20),
+        ),
+        curriculum=dataclasses.replace(cfg.curriculum, stages=stages, window=10),
+        exploration=dataclasses.replace(cfg.exploration, frozen_episodes=5),
+        sl=sl,
+        td3=dataclasses.replace(cfg.td3, batch_size=32),
+    )
+
+
+def config_names() -> tuple[str, ...]:
+    return tuple(CONFIGS) + tuple(n + "_quick" for n in CONFIGS)
+
+
+def get_config(name: str, quick_variant: bool = False) -> TrainConfig:
+    """A named config (``NAME`` or ``NAME_quick``); ValueError listing the names otherwise."""
+    base = name[: -len("_quick")] if name.endswith("_quick") else name
+    if base not in CONFIGS:
+        raise ValueError(f"config: expected one of {', '.join(config_names())}, got {name!r}")
+    cfg = CONFIGS[base]()
+    return quick(cfg) if (quick_variant or name.endswith("_quick")) else cfg

@@ -1,0 +1,302 @@
+"""Agents: networks, replay buffer, TD3 mechanics, SL regression, policy loading."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from tactinsert.agents import ActorPolicy, load_policy, policy_payload
+from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
+from tactinsert.agents.replay import ReplayBuffer
+from tactinsert.agents.sl import (
+    RegressionConfig,
+    SLPolicy,
+    action_to_error,
+    error_to_action,
+    fit_regression,
+    regression_mse,
+)
+from tactinsert.agents.td3 import TD3, TD3Config
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One torch thread: the machine is shared and small; restores the count afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = {"conv_channels": (4, 4, 4, 4), "features": 16, "lstm_hidden": 16, "mlp_hidden": (16, 16)}
+
+
+# -- networks --------------------------------------------------------------------------------
+def test_paper_tactile_actor_architecture_and_bounds() -> None:
+    torch.manual_seed(0)
+    actor = build_actor(ActorSpec())
+    convs = [m for m in actor.cnn.conv if isinstance(m, nn.Conv2d)]
+    assert [c.kernel_size[0] for c in convs] == [5, 3, 3, 3]
+    assert actor.cnn.fc[0].out_features == 512
+    assert (actor.lstm.num_layers, actor.lstm.hidden_size) == (2, 512)
+    linears = [m for m in actor.head if isinstance(m, nn.Linear)]
+    assert [m.out_features for m in linears] == [512, 256, 3]
+    x = 50.0 * torch.randn(3, 12, 4, 24, 32)  # large inputs: tanh must still bound the action
+    a = actor(x)
+    assert a.shape == (3, 3) and torch.all(a.abs() <= 1.0)
+    # The LSTM reads the frames in order: reversing them changes the action.
+    assert not torch.allclose(actor(x), actor(x.flip(1)))
+
+
+def test_rgb_and_ft_actors_take_their_observations() -> None:
+    rgb = build_actor(ActorSpec(obs_shape=(12, 6, 48, 64), input_scale=64.0, **TINY))
+    out = rgb(torch.randint(0, 255, (2, 12, 6, 48, 64), dtype=torch.uint8))
+    assert out.shape == (2, 3)
+    ft = build_actor(ActorSpec(kind="ft", obs_shape=(32, 5), lstm_hidden=32, mlp_hidden=(32,)))
+    assert ft(torch.randn(4, 32, 5)).shape == (4, 3)
+    with pytest.raises(ValueError, match="actor kind"):
+        build_actor(ActorSpec(kind="nope"))
+
+
+def test_normalization_is_per_channel_and_saved_with_weights() -> None:
+    torch.manual_seed(0)
+    spec = ActorSpec(**TINY)
+    a = build_actor(spec)
+    b = copy.deepcopy(a)
+    x = torch.randn(5, 12, 4, 24, 32) * torch.tensor([1.0, 2.0, 3.0, 4.0]).view(1, 1, 4, 1, 1) + 7
+    mean, std = channel_stats(x, a.channel_axis)
+    assert torch.allclose(std, torch.tensor([1.0, 2.0, 3.0, 4.0]), rtol=0.05)
+    a.set_normalization(mean, std)
+    # a on raw input == b (identity normalisation) on input normalised by hand.
+    xn = (x - mean.view(1, 1, 4, 1, 1)) / std.view(1, 1, 4, 1, 1)
+    assert torch.allclose(a(x), b(xn), atol=1e-5)
+    c = build_actor(spec)
+    c.load_state_dict(a.state_dict())
+    assert torch.equal(c(x), a(x))
+
+
+def test_twin_critic_heads_are_independent() -> None:
+    torch.manual_seed(0)
+    c = TwinCritic(3, 3, (32, 32))
+    s, a = torch.randn(8, 3), torch.randn(8, 3)
+    q1, q2 = c(s, a)
+    assert q1.shape == q2.shape == (8,)
+    assert not torch.allclose(q1, q2)
+    assert torch.equal(c.q1_only(s, a), q1)
+
+
+# -- replay ----------------------------------------------------------------------------------
+def _fill(buf: ReplayBuffer, episodes: list[int], shape: tuple[int, ...], seed: int = 0) -> list:
+    """Add episodes of the given lengths; return the ground-truth transitions."""
+    rng = np.random.default_rng(seed)
+    truth = []
+    for k in episodes:
+        o = rng.standard_normal(shape).astype(np.float32)
+        s = rng.standard_normal(3).astype(np.float32)
+        buf.start_episode(o, s)
+        for t in range(k):
+            a = rng.uniform(-1, 1, 3).astype(np.float32)
+            o2 = rng.standard_normal(shape).astype(np.float32)
+            s2 = rng.standard_normal(3).astype(np.float32)
+            done = t == k - 1
+            buf.add(a, float(t), o2, s2, done)
+            truth.append((o, s, a, float(t), o2, s2, done))
+            o, s = o2, s2
+    return truth
+
+
+def test_replay_chains_observations_and_survives_wraparound() -> None:
+    shape = (2, 3)
+    buf = ReplayBuffer(10, shape, 3, 3, "vector")
+    truth = _fill(buf, [3, 1, 5, 4, 2, 6, 1, 3], shape)  # 25 transitions through a ring of 10
+    assert len(buf) == 10
+    live = truth[-10:]
+    # Rows are a ring: the oldest live row is at ptr.
+    rows = (buf.ptr + np.arange(10)) % 10
+    b = buf.gather(rows)
+    for i, (o, s, a, r, o2, s2, done) in enumerate(live):
+        np.testing.assert_array_equal(b.obs[i], o)
+        np.testing.assert_array_equal(b.next_obs[i], o2)
+        np.testing.assert_array_equal(b.state[i], s)
+        np.testing.assert_array_equal(b.next_state[i], s2)
+        np.testing.assert_array_equal(b.action[i], a)
+        assert b.reward[i] == r and b.not_done[i] == (0.0 if done else 1.0)
+
+
+def test_replay_abandoned_reset_reuses_its_slot() -> None:
+    buf = ReplayBuffer(4, (1,), 3, 3, "vector")
+    buf.start_episode(np.ones(1, np.float32), np.zeros(3, np.float32))
+    buf.start_episode(np.full(1, 2.0, np.float32), np.zeros(3, np.float32))
+    buf.add(np.zeros(3, np.float32), 1.0, np.full(1, 3.0, np.float32), np.zeros(3), True)
+    b = buf.gather(np.array([0]))
+    assert b.obs[0, 0] == 2.0 and b.next_obs[0, 0] == 3.0 and buf.slot_ptr == 2
+
+
+def test_replay_flow_storage_is_float16_and_memory_is_as_stated() -> None:
+    shape = (12, 4, 24, 32)
+    buf = ReplayBuffer(3000, shape, 3, 3, "flow")
+    assert buf.obs.dtype == np.float16
+    truth = _fill(buf, [6, 4], shape)
+    b = buf.gather(np.arange(10))
+    np.testing.assert_allclose(b.obs[3], truth[3][0], atol=2e-3, rtol=1e-3)
+    # 10 transitions over 2 episodes: 12 slots.
+    per_obs = 12 * 4 * 24 * 32 * 2 + 12
+    assert buf.nbytes() == 12 * per_obs + 10 * (8 + 8 + 12 + 4 + 1)
+    # 3000 transitions in 500 episodes (6 attempts each), per mode (the figures in the docs).
+    flow = ReplayBuffer.nbytes_for(3000, 500, shape, "flow")
+    rgb = ReplayBuffer.nbytes_for(3000, 500, (12, 6, 48, 64), "rgb")
+    ft = ReplayBuffer.nbytes_for(3000, 500, (32, 5), "ft")
+    assert round(flow / 2**20) == 246 and round(rgb / 2**20) == 738 and round(ft / 2**20, 1) == 2.3
+    naive_flow = 2 * 3000 * 12 * 4 * 24 * 32 * 4  # float32, obs and next obs per transition
+    assert flow < 0.3 * naive_flow  # (3000 + 500) / 6000 slots x half the bytes
+
+
+def test_replay_state_dict_roundtrip() -> None:
+    shape = (3,)
+    a = ReplayBuffer(8, shape, 3, 3, "vector")
+    _fill(a, [3, 4, 5], shape)
+    b = ReplayBuffer(8, shape, 3, 3, "vector")
+    b.load_state_dict(a.state_dict())
+    ra, rb = np.random.default_rng(1), np.random.default_rng(1)
+    x, y = a.sample(16, ra), b.sample(16, rb)
+    for f in ("obs", "state", "action", "reward", "next_obs", "next_state", "not_done"):
+        np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(9, shape, 3, 3, "vector").load_state_dict(a.state_dict())
+
+
+# -- TD3 -------------------------------------------------------------------------------------
+def _mlp_td3(**cfg) -> TD3:
+    torch.manual_seed(0)
+    spec = ActorSpec(kind="mlp", obs_shape=(3,), mlp_hidden=(16,))
+    return TD3(build_actor(spec), TwinCritic(3, 3, (16,)), TD3Config(**cfg))
+
+
+def _batch(n: int = 32, seed: int = 0):
+    from tactinsert.agents.replay import Batch
+
+    r = np.random.default_rng(seed)
+    f = np.float32
+    return Batch(
+        obs=r.standard_normal((n, 3)).astype(f),
+        state=r.standard_normal((n, 3)).astype(f),
+        action=r.uniform(-1, 1, (n, 3)).astype(f),
+        reward=r.standard_normal(n).astype(f),
+        next_obs=r.standard_normal((n, 3)).astype(f),
+        next_state=r.standard_normal((n, 3)).astype(f),
+        not_done=(r.uniform(size=n) > 0.3).astype(f),
+    )
+
+
+def test_td3_critic_target_is_clipped_double_q() -> None:
+    agent = _mlp_td3(policy_noise=0.0, gamma=0.9)
+    b = _batch()
+    t = {k: torch.as_tensor(v) for k, v in vars(b).items()}
+    with torch.no_grad():
+        na = agent.actor_target(t["next_obs"]).clamp(-1, 1)
+        tq1, tq2 = agent.critic_target(t["next_state"], na)
+        target = t["reward"] + 0.9 * t["not_done"] * torch.minimum(tq1, tq2)
+        q1, q2 = agent.critic(t["state"], t["action"])
+        expected = float(((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean())
+        # max instead of min would give a different loss: the check can fail.
+        wrong = t["reward"] + 0.9 * t["not_done"] * torch.maximum(tq1, tq2)
+        assert abs(float(((q1 - wrong) ** 2).mean() + ((q2 - wrong) ** 2).mean()) - expected) > 1e-4
+    out = agent.update(b)
+    assert out["critic_loss"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_td3_delayed_actor_updates_and_polyak() -> None:
+    agent = _mlp_td3(policy_delay=3, tau=0.1)
+    actor0 = copy.deepcopy(agent.actor.state_dict())
+    target0 = copy.deepcopy(agent.critic_target.state_dict())
+    b = _batch()
+    out1 = agent.update(b)
+    out2 = agent.update(b)
+    assert "actor_loss" not in out1 and "actor_loss" not in out2
+    for k, v in agent.actor.state_dict().items():
+        assert torch.equal(v, actor0[k])
+    assert all(torch.equal(v, target0[k]) for k, v in agent.critic_target.state_dict().items())
+    out3 = agent.update(b)
+    assert np.isfinite(out3["actor_loss"])
+    assert any(not torch.equal(v, actor0[k]) for k, v in agent.actor.state_dict().items())
+    # Polyak: target = (1 - tau) * old target + tau * critic (after the 3rd critic step).
+    for k, v in agent.critic_target.state_dict().items():
+        exp = 0.9 * target0[k] + 0.1 * agent.critic.state_dict()[k]
+        torch.testing.assert_close(v, exp)
+
+
+def test_td3_update_actor_false_freezes_the_actor() -> None:
+    agent = _mlp_td3(policy_delay=1)
+    actor0 = copy.deepcopy(agent.actor.state_dict())
+    critic0 = copy.deepcopy(agent.critic.state_dict())
+    for i in range(5):
+        agent.update(_batch(seed=i), update_actor=False)
+    assert all(torch.equal(v, actor0[k]) for k, v in agent.actor.state_dict().items())
+    assert any(not torch.equal(v, critic0[k]) for k, v in agent.critic.state_dict().items())
+
+
+def test_td3_pendulum_smoke() -> None:
+    from tactinsert.agents.gym_td3 import GymTD3Config, train_gym
+
+    cfg = GymTD3Config(
+        steps=400, learning_starts=200, eval_every=0, eval_episodes=1, hidden=(32, 32)
+    )
+    cfg.td3.batch_size = 32
+    res = train_gym(cfg)
+    losses = res["losses"]
+    assert losses.shape == (200, 2)
+    assert np.all(np.isfinite(losses[:, 0]))
+    actor_losses = losses[1::2, 1]  # the actor steps every second critic step
+    assert np.all(np.isfinite(actor_losses)) and np.all(np.isnan(losses[0::2, 1]))
+    assert len(res["train_episode_returns"]) == 2  # 200-step episodes
+    assert np.isfinite(res["mean_return"]) and -2000 < res["mean_return"] <= 0
+    a = res["agent"].act(np.zeros(3, np.float32))
+    assert a.shape == (1,) and abs(a[0]) <= 1
+
+
+# -- SL --------------------------------------------------------------------------------------
+def test_error_action_conversion_is_minus_the_error_in_action_units() -> None:
+    scale = np.array([0.006, 0.006, np.radians(10)])
+    e = np.array([0.003, -0.0015, np.radians(-5)])
+    a = error_to_action(e, scale)
+    np.testing.assert_allclose(a, [-0.5, 0.25, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(action_to_error(a, scale), e, rtol=1e-6)
+    np.testing.assert_array_equal(error_to_action(np.array([1.0, -1.0, 0.0]), scale), [-1, 1, 0])
+
+
+def test_fit_regression_learns_a_linear_map_and_sl_acts_with_it() -> None:
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    spec = ActorSpec(kind="ft", obs_shape=(4, 3), lstm_hidden=16, lstm_layers=1, mlp_hidden=(16,))
+    actor = build_actor(spec)
+    err = rng.uniform(-0.5, 0.5, (300, 3)).astype(np.float32)
+    obs = np.repeat(err[:, None, :], 4, axis=1) + 0.01 * rng.standard_normal((300, 4, 3))
+    obs = obs.astype(np.float32)
+    before = regression_mse(actor, obs[200:], err[200:])
+    cfg = RegressionConfig(epochs=30, lr=1e-2, batch_size=50)
+    hist = fit_regression(actor, obs[:200], err[:200], cfg, rng)
+    after = regression_mse(actor, obs[200:], err[200:])
+    assert hist[-1] < hist[0] and after < 0.1 * before
+    pol = SLPolicy(actor, action_scale=np.ones(3))
+    np.testing.assert_allclose(pol.predict_error(obs[300:302]), -pol.act_batch(obs[300:302]))
+
+
+def test_load_policy_from_file_and_folder(tmp_path) -> None:
+    torch.manual_seed(0)
+    spec = ActorSpec(**TINY)
+    actor = build_actor(spec)
+    torch.save(policy_payload(actor, spec, algo="td3"), tmp_path / "policy.pt")
+    obs = np.random.default_rng(0).standard_normal((12, 4, 24, 32)).astype(np.float32)
+    for p in (tmp_path, tmp_path / "policy.pt"):
+        pol = load_policy(p)
+        assert isinstance(pol, ActorPolicy) and pol.meta["algo"] == "td3"
+        np.testing.assert_allclose(pol.act(obs), actor(torch.as_tensor(obs)[None])[0].detach())
+    torch.save({"x": 1}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="not a tactinsert policy"):
+        load_policy(tmp_path / "bad.pt")
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path / "missing")

@@ -1,0 +1,60 @@
+"""The probe: its regressor and R^2 on known data, and a small end-to-end smoke run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactinsert import probe
+
+
+def test_r2_by_hand() -> None:
+    y = np.array([[1.0], [2.0], [3.0]])
+    assert probe.r2(y, y)[0] == pytest.approx(1.0)
+    assert probe.r2(y, np.full_like(y, 2.0))[0] == pytest.approx(0.0)
+    # residuals (0.5, 0, -0.5): 1 - 0.5 / 2 = 0.75
+    assert probe.r2(y, y + np.array([[0.5], [0.0], [-0.5]]))[0] == pytest.approx(0.75)
+
+
+def test_ridge_recovers_a_linear_map() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 40))
+    w = rng.normal(size=(40, 3))
+    y = x @ w + 0.01 * rng.normal(size=(300, 3))
+    model = probe.ridge_fit(x[:200], y[:200], alpha=0.1)
+    assert probe.r2(y[200:], probe.ridge_predict(model, x[200:])).min() > 0.99
+    # unrelated targets: held-out R^2 near or below zero
+    noise = rng.normal(size=(300, 3))
+    model = probe.ridge_fit(x[:200], noise[:200], alpha=10.0)
+    assert probe.r2(noise[200:], probe.ridge_predict(model, x[200:])).max() < 0.1
+
+
+def test_pooled_features_shapes() -> None:
+    assert probe.pooled_features(np.zeros((12, 4, 24, 32), np.float32), "flow").shape == (
+        12 * 4 * 6 * 8,
+    )
+    assert probe.pooled_features(np.zeros((12, 6, 48, 64), np.uint8), "rgb").shape == (
+        12 * 6 * 12 * 16,
+    )
+    assert probe.pooled_features(np.zeros((32, 5), np.float32), "ft").shape == (160,)
+
+
+def test_probe_command_smoke(tmp_path: Path) -> None:
+    pytest.importorskip("tactinsert.sensor_model")
+    from tactinsert.cli import main
+
+    out = tmp_path / "probe"
+    args = ["probe", "--attempts", "20", "--objects", "cuboid,cylinder", "--kept-frames-only"]
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
+    res = json.loads((out / "probe.json").read_text())
+    for obj in ("cuboid", "cylinder"):
+        for mode in probe.MODES:
+            assert set(res[obj][mode]) >= {"x", "y", "theta", "alpha"}
+    sd = res["slip_detector"]
+    assert (
+        sd["true_blocked"] + sd["true_inserted"] + sd["false_blocked"] + sd["missed_blocked"] == 20
+    )
+    assert "| cuboid | flow |" in (out / "probe.md").read_text()

@@ -1,0 +1,180 @@
+"""InsertionEnv with the tactile sensors: the flow and rgb modes, the slip detector, the mirror
+symmetry of the flow, and the replay sensor on recorded (simulated and real) frames.
+
+Rendering dominates the cost, so check_env covers the tactile modes on a representative set: flow
+and rgb in every environment with the cuboid, and flow in the hole with every other object;
+``tests/test_env.py`` runs check_env on every environment x object in the cheap ``ft`` mode. Most tests render only the 12 kept frames (``render_all_frames=False``);
+``test_rgb_observation_is_the_downsampled_frames`` uses the full 30-frame window.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from tactinsert import objects, scenes
+from tactinsert.env import FLOW_GRID, InsertionEnv
+from tactinsert.robot import GraspVariation
+from tactinsert.sensors import ReplaySensor, TrackingPath
+
+pytest.importorskip("tactinsert.sensor_model")
+
+NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
+
+
+@pytest.fixture(scope="module")
+def flow_env() -> InsertionEnv:
+    return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False)
+
+
+@pytest.mark.parametrize(
+    ("env_name", "obj", "mode"),
+    [(e, "cuboid", m) for e in scenes.ENVIRONMENTS for m in ("flow", "rgb")]
+    + [("hole", o, "flow") for o in objects.ALL_OBJECTS if o != "cuboid"],
+)
+def test_check_env_tactile_modes(env_name: str, obj: str, mode: str) -> None:
+    env = InsertionEnv(env=env_name, objects=obj, obs_mode=mode, render_all_frames=False)
+    check_env(env, skip_render_check=True)
+
+
+def test_zero_error_inserts_by_the_detector(flow_env: InsertionEnv) -> None:
+    """Every object in the hole and the cuboid in every env (tests/test_scenes.py: all 32, truth)."""
+    combos = [("hole", o) for o in objects.ALL_OBJECTS] + [
+        (e, "cuboid") for e in scenes.ENVIRONMENTS[:3]
+    ]
+    for env_name, obj in combos:
+        obs, info = flow_env.reset(
+            seed=0, options={"env": env_name, "object": obj, "error": (0, 0, 0)}
+        )
+        assert info["success"] and not info["blocked"] and not info["blocked_truth"], (
+            env_name,
+            obj,
+        )
+        # no contact: no flow (the 99th percentile: the tracker can glitch in a border cell)
+        assert np.percentile(np.abs(obs), 99) < 0.5, (env_name, obj)
+        assert np.abs(flow_env.last_attempt.record.deflection).max() < 1e-9
+
+
+@pytest.mark.parametrize("env_name", ["u_wall", "hole"])
+def test_five_mm_toward_a_wall_is_blocked_by_the_detector(
+    flow_env: InsertionEnv, env_name: str
+) -> None:
+    for obj in objects.TRAINING_OBJECTS:
+        for err in [(0.005, 0.0, 0.0), (0.0, 0.005, 0.0), (0.0, -0.005, 0.0)]:
+            obs, info = flow_env.reset(
+                seed=0, options={"env": env_name, "object": obj, "error": err}
+            )
+            assert info["blocked_truth"] and info["blocked"] and not info["success"], (
+                env_name,
+                obj,
+                err,
+            )
+            assert np.abs(obs).max() > 1.0  # the contact shows in the flow
+
+
+def _curl(flow: np.ndarray) -> float:
+    """Mean in-plane rotation of a (2, gh, gw) flow field about the grid centre (px)."""
+    gh, gw = flow.shape[1:]
+    yy, xx = np.mgrid[0:gh, 0:gw].astype(np.float64)
+    xx -= xx.mean()
+    yy -= yy.mean()
+    return float(np.mean(xx * flow[1] - yy * flow[0]))
+
+
+def test_mirror_flow_flips_with_the_error(flow_env: InsertionEnv) -> None:
+    """+x and -x errors in the hole: in-grasp rotation and the flow's rotation flip sign."""
+    obs_p, _ = flow_env.reset(
+        seed=0, options={"env": "hole", "object": "cuboid", "error": (0.005, 0.0, 0.0)}
+    )
+    rot_p = flow_env.last_attempt.record.deflection[-1, 5]
+    obs_m, _ = flow_env.reset(
+        seed=0, options={"env": "hole", "object": "cuboid", "error": (-0.005, 0.0, 0.0)}
+    )
+    rot_m = flow_env.last_attempt.record.deflection[-1, 5]
+    assert rot_p == pytest.approx(-rot_m, rel=0.1) and abs(rot_p) > math.radians(0.2)
+    # compare before the gel slips (kept frame 4 = frame 11 of 30, 0.19 s into the descent)
+    f = 4
+    for s in range(2):
+        cp, cm = _curl(obs_p[f, 2 * s : 2 * s + 2]), _curl(obs_m[f, 2 * s : 2 * s + 2])
+        assert np.sign(cp) == -np.sign(cm) and min(abs(cp), abs(cm)) > 1.0, (s, cp, cm)
+        assert cp == pytest.approx(-cm, rel=0.25)
+        # the horizontal flow mirrors, the vertical (the object pushed up: image rows) does not
+        xp, xm = obs_p[f, 2 * s].mean(), obs_m[f, 2 * s].mean()
+        yp, ym = obs_p[f, 2 * s + 1].mean(), obs_m[f, 2 * s + 1].mean()
+        assert xp == pytest.approx(-xm, rel=0.25) and abs(xp) > 1.0
+        assert yp == pytest.approx(ym, rel=0.25) and yp < -1.0
+
+
+def test_rgb_observation_is_the_downsampled_frames() -> None:
+    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="rgb", grasp=NO_NOISE)
+    obs, _ = env.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
+    rgb = env.last_attempt.reading.rgb
+    assert rgb.shape[:2] == (30, 2)  # the whole window: 30 frames at 60 fps per sensor
+    last = cv2.resize(rgb[-1, 1], (64, 48), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
+    assert np.array_equal(obs[-1, 3:6], last)
+    assert obs.dtype == np.uint8 and obs.shape == (12, 6, 48, 64)
+
+
+def test_replay_sensor_reproduces_the_simulated_flow(
+    flow_env: InsertionEnv, tmp_path: Path
+) -> None:
+    flow_env.reset(seed=0, options={"env": "hole", "object": "cuboid", "error": (0.005, 0.0, 0.0)})
+    reading = flow_env.last_attempt.reading
+    ref = flow_env.sensor.reference_rgb
+    for s in range(2):
+        d = tmp_path / f"sensor{s}"
+        d.mkdir()
+        cv2.imwrite(str(d / "000_ref.png"), ref[s][:, :, ::-1])
+        for i, frame in enumerate(reading.rgb[:, s]):
+            cv2.imwrite(str(d / f"{i + 1:03d}.png"), frame[:, :, ::-1])
+    replay = ReplaySensor.from_folders(
+        [tmp_path / "sensor0", tmp_path / "sensor1"], frames_per_read=len(reading.rgb)
+    )
+    replay.start()
+    r2 = replay.read()
+    assert np.allclose(r2.flow, reading.flow, atol=1e-4)
+    assert np.array_equal(r2.slip, reading.slip)
+
+
+def test_replay_sensor_on_real_gelslim_frames(real_data_dir: Path, tmp_path: Path) -> None:
+    src = real_data_dir / "gelslim3"
+    d = tmp_path / "real"
+    d.mkdir()
+    shutil.copy(src / "ref.jpg", d / "0_ref.jpg")
+    for name in ("sample_10.jpg", "sample_20.jpg", "sample_29.jpg"):
+        shutil.copy(src / name, d / f"1_{name}")
+    replay = ReplaySensor.from_folders([d], frames_per_read=3)
+    reading = replay.read()
+    assert reading.flow.shape == (3, 1, *FLOW_GRID, 2)
+    assert np.isfinite(reading.flow).all()
+    assert np.abs(reading.flow[-1]).max() > 0.5  # the ball's press moves the markers
+
+
+def test_tracking_path_checks_its_input() -> None:
+    with pytest.raises(ValueError, match="references"):
+        TrackingPath(np.zeros((2, 10, 10), np.uint8))
+
+
+def test_async_vector_env_in_flow_mode() -> None:
+    import gymnasium as gym
+
+    envs = gym.make_vec(
+        "tactinsert/Insertion-v0",
+        num_envs=2,
+        vectorization_mode="async",
+        vector_kwargs={"context": "spawn"},
+        env="u_wall",
+        obs_mode="flow",
+        render_all_frames=False,
+    )
+    obs, info = envs.reset(seed=[1, 2])
+    assert obs.shape == (2, 12, 4, 24, 32) and obs.dtype == np.float32
+    obs, r, term, trunc, info = envs.step(np.zeros((2, 3), np.float32))
+    assert obs.shape == (2, 12, 4, 24, 32) and info["blocked"].shape == (2,)
+    envs.close()

@@ -1,0 +1,253 @@
+"""marker_track through the bindings: truth on synthetic frames, real GelSlim frames, and the
+argument checks of every entry point."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactinsert import _native
+from tactinsert.tracking import (
+    MarkerTracker,
+    TrackerConfig,
+    TrackResult,
+    flow_to_observation,
+    subsample_indices,
+    track_acquisition,
+)
+
+# By-eye count of ref.jpg (GelSlim 3.0, 427x320): 14 rows x 18 columns of whole double-dot
+# markers = 252, plus a column cut by the left border and a few cut by the bottom border,
+# which a tracker must not use (their centroids are biased).
+BY_EYE_WHOLE_MARKERS = 252
+
+
+def _rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, path
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+@pytest.fixture(scope="module")
+def lattice() -> np.ndarray:
+    return np.asarray(_native.synth_lattice())
+
+
+@pytest.fixture(scope="module")
+def tracker(lattice: np.ndarray) -> MarkerTracker:
+    return MarkerTracker.from_reference(_native.synth_frame(lattice))
+
+
+def _render(positions: list[np.ndarray]) -> np.ndarray:
+    return np.stack([_native.synth_frame(p, seed=10 + k) for k, p in enumerate(positions)])
+
+
+def _errors(tr: MarkerTracker, truth0: np.ndarray, truth: list[np.ndarray], res: TrackResult):
+    ref = tr.reference.positions
+    # Reference markers matched to the lattice by proximity (within 0.5 px).
+    d = np.linalg.norm(ref[:, None, :] - truth0[None, :, :], axis=-1)
+    idx = d.argmin(1)
+    assert d.min(1).max() < 0.5
+    err = np.stack(
+        [np.linalg.norm(res.positions[k] - truth[k][idx], axis=-1) for k in range(len(truth))]
+    )
+    return err, res.tracked
+
+
+def test_reference_finds_every_synthetic_marker(tracker: MarkerTracker, lattice: np.ndarray):
+    ref = tracker.reference
+    assert len(ref) == len(lattice)
+    assert ref.positions.dtype == np.float32 and ref.positions.shape == (len(lattice), 2)
+    assert abs(ref.spacing - 32.0) < 0.5
+    # 15 x 20 lattice: rows 0..14, cols 0..19, each (row, col) once.
+    assert ref.row.max() == 14 and ref.col.max() == 19
+    assert len({(int(r), int(c)) for r, c in zip(ref.row, ref.col, strict=True)}) == len(ref)
+
+
+def test_rotation_and_translation_recovered(tracker: MarkerTracker, lattice: np.ndarray):
+    th = np.radians(np.linspace(0, 3, 12))
+    c = np.array([320.0, 240.0])
+    truth = []
+    for k, t in enumerate(th):
+        R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        truth.append((lattice - c) @ R.T + c + [0.4 * k, -0.2 * k])
+    res = tracker.track(_render(truth))
+    err, tracked = _errors(tracker, lattice, truth, res)
+    # Markers whose true extent lies inside the image are found; those leaving it are lost.
+    ref = tracker.reference.positions
+    idx = np.linalg.norm(ref[:, None] - lattice[None], axis=-1).argmin(1)
+    hx, hy = 8.0 + 1.5, 4.0 + 1.5
+    t = np.stack([tr[idx] for tr in truth])
+    inside = (t[..., 0] > hx) & (t[..., 0] < 639 - hx) & (t[..., 1] > hy) & (t[..., 1] < 479 - hy)
+    ox, oy = 8.0 - 1.5, 4.0 - 1.5  # extent crossing the border by more than 1.5 px
+    out = (t[..., 0] < ox) | (t[..., 0] > 639 - ox) | (t[..., 1] < oy) | (t[..., 1] > 479 - oy)
+    assert out.any() and tracked[inside].all()
+    assert (~tracked[out]).all()
+    assert err[inside].mean() <= 0.1 and err[inside].max() <= 0.5, (err.mean(), err.max())
+    assert res.rotation_deg[-1] == pytest.approx(3.0, abs=0.05)
+    expected = (t[-1] - lattice[idx])[tracked[-1]].mean(0)  # over the markers still tracked
+    assert np.allclose(res.mean_shift[-1], expected, atol=0.02)
+    assert res.flow.shape == (12, 24, 32, 2) and res.flow.dtype == np.float32
+    assert not res.slip.any()
+
+
+def test_acquisition_matches_single_tracking(tracker: MarkerTracker, lattice: np.ndarray):
+    truth = [lattice + [0.3 * k, 0.1 * k] for k in range(6)]
+    frames = _render(truth)
+    acq = np.stack([frames, frames[:, :, ::-1].copy()], axis=1)  # sensor 1: mirrored
+    tr1 = MarkerTracker.from_reference(_native.synth_frame(lattice)[:, ::-1].copy())
+    out = track_acquisition(acq, [tracker, tr1])
+    single = tracker.track(frames)
+    assert len(out) == 2
+    np.testing.assert_array_equal(out[0].positions, single.positions)
+    # The mirrored sensor sees the x motion reversed.
+    assert out[1].mean_shift[-1, 0] == pytest.approx(-1.5, abs=0.05)
+    obs = flow_to_observation(out, subsample_indices(6, 3))
+    assert obs.shape == (3, 4, 24, 32)
+    assert obs[-1, 0].mean() == pytest.approx(1.5, abs=0.05)
+
+
+def test_subsample_indices():
+    idx = subsample_indices()
+    assert idx.shape == (12,) and idx[0] == 0 and idx[-1] == 29
+    assert np.all(np.diff(idx) >= 2) and np.all(np.diff(idx) <= 3)
+    assert list(subsample_indices(5, 5)) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="keep"):
+        subsample_indices(10, 11)
+    with pytest.raises(TypeError, match="integers"):
+        subsample_indices(30.0, 12)  # type: ignore[arg-type]
+
+
+def test_grayscale_reference_and_frames(lattice: np.ndarray):
+    gray = _native.synth_frame(lattice).mean(axis=2).astype(np.uint8)
+    tr = MarkerTracker.from_reference(gray)
+    frames = np.stack([_native.synth_frame(lattice + [1.2, 0.7]).mean(axis=2).astype(np.uint8)])
+    res = tr.track(frames)
+    assert res.tracked.all()
+    assert np.allclose(res.mean_shift[0], [1.2, 0.7], atol=0.05)
+
+
+# ---- real GelSlim 3.0 frames ---------------------------------------------------------------
+
+
+def test_real_reference_count_and_double_dots(real_data_dir: Path):
+    ref = _rgb(real_data_dir / "gelslim3" / "ref.jpg")
+    tr = MarkerTracker.from_reference(ref)
+    m = tr.reference
+    assert abs(len(m) - BY_EYE_WHOLE_MARKERS) <= 0.05 * BY_EYE_WHOLE_MARKERS, len(m)
+    # Double dots merged: no two markers closer than 0.6 spacing (the dots of a pair are
+    # about 5 px apart, the lattice about 22 px).
+    d = np.linalg.norm(m.positions[:, None] - m.positions[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    assert d.min() > 0.6 * m.spacing, d.min()
+    assert 19.0 < m.spacing < 24.0
+    # The grid: 14 rows x 18 columns, every marker placed.
+    assert (m.row >= 0).all() and m.row.max() + 1 == 14 and m.col.max() + 1 == 18
+    # Each marker spans both dots of its pair: about twice as wide as tall.
+    hx, hy = m.half_size
+    assert hx > 1.4 * hy, m.half_size
+
+
+# Ball centres in the samples, by eye (x, y pixels).
+BALLS = {"sample_10.jpg": (180, 105), "sample_20.jpg": (265, 255), "sample_29.jpg": (285, 50)}
+
+
+@pytest.mark.parametrize("name", sorted(BALLS))
+def test_real_ball_press(real_data_dir: Path, name: str):
+    ref = _rgb(real_data_dir / "gelslim3" / "ref.jpg")
+    tr = MarkerTracker.from_reference(ref)
+    res = tr.track(_rgb(real_data_dir / "gelslim3" / name)[None])
+    p = tr.reference.positions
+    r = np.linalg.norm(p - np.array(BALLS[name]), axis=1)
+    d = np.linalg.norm(res.displacement[0], axis=1)
+    far = (r > 120) & res.tracked[0]
+    near = r < 35
+    assert far.sum() > 100
+    # Far from the ball the gel does not move: at least 98 % within 1 px, median below 0.3 px.
+    assert (d[far] <= 1.0).mean() >= 0.98, np.sort(d[far])[-5:]
+    assert np.median(d[far]) < 0.3
+    # Under the ball the markers move.
+    assert near.sum() >= 4 and np.median(d[near]) > 1.5, d[near]
+    assert res.contact[0]
+
+
+# ---- argument checks -----------------------------------------------------------------------
+
+
+def test_reference_argument_errors():
+    good = _native.synth_frame(np.asarray(_native.synth_lattice()))
+    with pytest.raises(TypeError, match="frame.*uint8"):
+        MarkerTracker.from_reference(good.astype(np.float32))
+    with pytest.raises(TypeError, match="frame.*numpy.ndarray"):
+        MarkerTracker.from_reference([[1, 2], [3, 4]])  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="frame.*dimensions"):
+        MarkerTracker.from_reference(good[None])
+    with pytest.raises(ValueError, match="frame.*channels"):
+        MarkerTracker.from_reference(np.zeros((480, 640, 4), np.uint8))
+    with pytest.raises(ValueError, match="frame.*non-empty"):
+        MarkerTracker.from_reference(np.zeros((0, 640, 3), np.uint8))
+    with pytest.raises(ValueError, match="frame.*too small"):
+        MarkerTracker.from_reference(np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(ValueError, match="no markers"):
+        MarkerTracker.from_reference(np.full((120, 160, 3), 128, np.uint8))
+    with pytest.raises(ValueError, match="dark_threshold"):
+        MarkerTracker.from_reference(good, TrackerConfig(dark_threshold=2.0))
+    with pytest.raises(ValueError, match="config.spacing.*finite"):
+        MarkerTracker.from_reference(good, TrackerConfig(spacing=float("nan")))
+    with pytest.raises(ValueError, match="unknown key"):
+        _native.MarkerTrackerCore.from_reference(good, {"bogus": 1})
+
+
+def test_track_argument_errors(tracker: MarkerTracker):
+    with pytest.raises(ValueError, match="frames.*dimensions"):
+        tracker.track(np.zeros((480, 640), np.uint8)[None, None, None])
+    with pytest.raises(ValueError, match="frames.*480x640"):
+        tracker.track(np.zeros((2, 240, 320, 3), np.uint8))
+    with pytest.raises(TypeError, match="frames.*uint8"):
+        tracker.track(np.zeros((2, 480, 640, 3), np.int16))
+    with pytest.raises(ValueError, match="frames.*non-empty"):
+        tracker.track(np.zeros((0, 480, 640, 3), np.uint8))
+    with pytest.raises(ValueError, match="frames.*channels"):
+        tracker.track(np.zeros((1, 480, 640, 2), np.uint8))
+    frames = np.zeros((2, 2, 480, 640, 3), np.uint8)
+    with pytest.raises(ValueError, match="trackers.*one tracker per sensor"):
+        track_acquisition(frames, [tracker])
+    with pytest.raises(ValueError, match="frames.*dimensions"):
+        track_acquisition(frames[0, 0], [tracker, tracker])
+    small = MarkerTracker.from_reference(
+        _native.synth_frame(
+            np.asarray(_native.synth_lattice(320, 240, 20.0)),
+            width=320,
+            height=240,
+            spacing=20.0,
+            dot_radius=2.5,
+            double_gap=5.0,
+        )
+    )
+    with pytest.raises(ValueError, match="trackers.*expects 240x320"):
+        track_acquisition(frames, [tracker, small])
+
+
+def test_noise_and_non_contiguous_input(tracker: MarkerTracker):
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 256, (3, 480, 640, 3), dtype=np.uint8)
+    res = tracker.track(noise)
+    assert np.isfinite(res.positions).all() and np.isfinite(res.flow).all()
+    # A strided view is accepted by the Python layer (copied to contiguous).
+    res2 = tracker.track(np.concatenate([noise, noise], axis=2)[:, :, ::2])
+    assert res2.positions.shape == res.positions.shape
+    with pytest.raises(ValueError, match="contiguous"):
+        tracker._core.track(np.concatenate([noise, noise], axis=2)[:, :, ::2])
+
+
+def test_synth_argument_errors():
+    with pytest.raises(ValueError, match="positions.*finite"):
+        _native.synth_frame(np.array([[np.nan, 1.0]]))
+    with pytest.raises(ValueError, match="positions.*\\(N, 2\\)"):
+        _native.synth_frame(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="width, height"):
+        _native.synth_lattice(8, 8)

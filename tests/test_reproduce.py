@@ -1,0 +1,325 @@
+"""``reproduce`` resumes rather than restarts (stubbed trainer and fake env; fast)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactinsert import paper
+from tactinsert.cli import main
+from tactinsert.reproduce import BOOTSTRAP, ReproduceConfig, reproduce
+from test_evaluation import FakeLearnedPolicy, fake_factory
+
+GAINS = {"rl_star": 0.9, "sl": 0.3, "rl_no_curriculum": 0.6, "rl_rgb": 0.7, "rl_ft": 0.5}
+
+
+class StubTrainer:
+    """Writes a checkpoint, metrics.csv and summary.json like the trainer. ``crash_on``: raise
+    KeyboardInterrupt once in that config; ``stop_on``: return early once, summary unfinished
+    (what the real trainer does on a first Ctrl-C)."""
+
+    def __init__(self, crash_on: str | None = None, stop_on: str | None = None) -> None:
+        self.calls: list[tuple[str, bool, int | None]] = []
+        self.crash_on = crash_on
+        self.stop_on = stop_on
+
+    def __call__(self, config, out, seed=0, budget=None, resume=False, progress=True):
+        out = Path(out)
+        self.calls.append((config, resume, budget))
+        out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            assert (out / "checkpoint.pt").read_text().startswith("partial"), "resume of nothing"
+        if config == self.crash_on:
+            self.crash_on = None
+            (out / "checkpoint.pt").write_text(f"partial {config}")
+            raise KeyboardInterrupt
+        if config == self.stop_on:
+            self.stop_on = None
+            (out / "checkpoint.pt").write_text(f"partial {config}")
+            (out / "summary.json").write_text('{"finished": false}')
+            return out
+        (out / "checkpoint.pt").write_text(f"done {config} budget {budget}")
+        rows = ["episode,attempts_total,env,object,reward,success,attempts,stage"]
+        for e in range(40):
+            env = "line_wall" if e < 20 else "hole"
+            rows.append(f"{e},{3 * (e + 1)},{env},cylinder,{e / 4:.2f},{int(e % 3 == 0)},3,{env}")
+        (out / "metrics.csv").write_text("\n".join(rows) + "\n")
+        (out / "summary.json").write_text('{"finished": true}')
+        return out
+
+
+class CountingLoader:
+    def __init__(self) -> None:
+        self.loaded: list[str] = []
+
+    def __call__(self, spec):
+        from tactinsert.evaluation import load_any
+
+        p = Path(spec)
+        if not p.exists():
+            return load_any(spec)  # scripted rows
+        name = p.parent.name if p.is_file() else p.name
+        if p.name == "bootstrap_policy.pt":
+            name = BOOTSTRAP
+        self.loaded.append(name)
+        gain = 0.1 if name == BOOTSTRAP else GAINS[name]
+        return FakeLearnedPolicy(gain), name, {"path": str(p)}
+
+
+def small_cfg(out: Path, **kw) -> ReproduceConfig:
+    base = dict(
+        out=out,
+        trials=6,
+        objects=("cylinder", "cuboid", "paper_box"),
+        scripted=(),
+        bootstrap=True,
+        progress=False,
+    )
+    return ReproduceConfig(**{**base, **kw})
+
+
+def run(cfg, trainer, loader):
+    return reproduce(
+        cfg,
+        train_fn=trainer,
+        load_fn=loader,
+        env_factory=fake_factory(0.5),
+        make_plots=False,
+        log=lambda _: None,
+    )
+
+
+def test_reproduce_resumes_instead_of_restarting(tmp_path):
+    cfg = small_cfg(tmp_path)
+    t1, l1 = StubTrainer(crash_on="rl_no_curriculum"), CountingLoader()
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, t1, l1)
+    assert t1.calls == [
+        ("rl_star", False, None),
+        ("rl_star", False, 1),  # the bootstrap row: RL*'s config stopped while still frozen
+        ("sl", False, None),
+        ("rl_no_curriculum", False, None),
+    ]
+    assert l1.loaded == ["rl_star", "bootstrap", "sl"]  # evaluated as soon as trained
+
+    # Second invocation: finished trainings and evaluations are skipped; the interrupted one
+    # resumes from its checkpoint; the rest start fresh.
+    t2, l2 = StubTrainer(), CountingLoader()
+    out2 = run(cfg, t2, l2)
+    assert t2.calls == [
+        ("rl_no_curriculum", True, None),
+        ("rl_rgb", False, None),
+        ("rl_ft", False, None),
+    ]
+    assert l2.loaded == ["rl_no_curriculum", "rl_rgb", "rl_ft"]
+    assert [r.policy for r in out2.results] == ["rl_star", BOOTSTRAP, *paper.POLICIES[1:]]
+
+    # Third: nothing left to do, and the same table as a straight run would give.
+    t3, l3 = StubTrainer(), CountingLoader()
+    out3 = run(cfg, t3, l3)
+    assert t3.calls == [] and l3.loaded == []
+    assert out3.table_md == out2.table_md
+    straight = run(small_cfg(tmp_path / "straight"), StubTrainer(), CountingLoader())
+
+    def body(md: str) -> list[str]:  # without the lines that name --out and the wall times
+        return [x for x in md.splitlines() if not x.startswith(("Command:", "Machine:"))]
+
+    assert body(straight.table_md) == body(out3.table_md)
+    assert out3.table_md.count("Machine:") == 1
+    state = json.loads((tmp_path / "reproduce.json").read_text())
+    assert set(state["trained"]) == {*paper.POLICIES, BOOTSTRAP}
+    assert state["trained"]["rl_no_curriculum"]["resumed"] is True
+    assert set(state["wall_s"]["train"]) == {*paper.POLICIES, BOOTSTRAP}  # interrupted one too
+    # RL* beat its bootstrap (gain 0.9 vs 0.1 in the fake), and the margin says so.
+    m = out3.margin
+    assert m is not None and m["margin_points"] == pytest.approx(m["rl_star"] - m["bootstrap"])
+    assert m["margin_points"] > 0
+    assert "Learning check" in out3.table_md
+
+
+def test_a_bootstrap_snapshot_of_the_trainer_is_used_when_present(tmp_path):
+    class Snapshotting(StubTrainer):
+        def __call__(self, config, out, **kw):
+            run = super().__call__(config, out, **kw)
+            (Path(out) / "bootstrap_policy.pt").write_text("bootstrap actor")
+            return run
+
+    cfg = small_cfg(tmp_path, policies=("rl_star",))
+    t, loader = Snapshotting(), CountingLoader()
+    res = run(cfg, t, loader)
+    assert t.calls == [("rl_star", False, None)]  # no extra bootstrap-only run
+    assert [r.policy for r in res.results] == ["rl_star", BOOTSTRAP]
+
+
+def test_a_gracefully_stopped_training_stops_the_reproduction_and_resumes(tmp_path):
+    cfg = small_cfg(tmp_path, policies=("sl", "rl_ft"), bootstrap=False)
+    t1, l1 = StubTrainer(stop_on="rl_ft"), CountingLoader()
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, t1, l1)
+    assert l1.loaded == ["sl"]  # the half-trained rl_ft was not evaluated
+    t2, l2 = StubTrainer(), CountingLoader()
+    run(cfg, t2, l2)
+    assert t2.calls == [("rl_ft", True, None)] and l2.loaded == ["rl_ft"]
+
+
+def test_retrained_checkpoint_is_evaluated_again(tmp_path):
+    cfg = small_cfg(tmp_path, policies=("rl_star",), bootstrap=False)
+    run(cfg, StubTrainer(), CountingLoader())
+    (tmp_path / "runs" / "rl_star" / "checkpoint.pt").write_text("done rl_star, retrained")
+    loader = CountingLoader()
+    run(cfg, StubTrainer(), loader)
+    assert loader.loaded == ["rl_star"]
+
+
+def test_other_settings_in_the_same_folder_are_refused(tmp_path):
+    run(small_cfg(tmp_path, policies=("sl",)), StubTrainer(), CountingLoader())
+    with pytest.raises(ValueError, match="other settings"):
+        run(small_cfg(tmp_path, policies=("sl",), trials=7), StubTrainer(), CountingLoader())
+
+
+def test_rows_can_be_added_to_a_finished_reproduction(tmp_path):
+    run(small_cfg(tmp_path, policies=("sl",), bootstrap=False), StubTrainer(), CountingLoader())
+    t, loader = StubTrainer(), CountingLoader()
+    out = run(small_cfg(tmp_path, policies=("sl", "rl_ft"), bootstrap=False), t, loader)
+    assert t.calls == [("rl_ft", False, None)] and loader.loaded == ["rl_ft"]
+    assert [r.policy for r in out.results] == ["sl", "rl_ft"]
+
+
+def test_reproduce_writes_tables_and_plots(tmp_path):
+    cfg = small_cfg(tmp_path, policies=("rl_star", "sl"), scripted=("zero",))
+    res = reproduce(
+        cfg,
+        train_fn=StubTrainer(),
+        load_fn=CountingLoader(),
+        env_factory=fake_factory(0.5),
+        log=lambda _: None,
+    )
+    for key in ("table_md", "table_csv", "table_json", "learning_curves", "success", "attempts"):
+        assert res.paths[key].is_file() and res.paths[key].stat().st_size > 0, key
+    assert res.paths["failures_rl_star"].read_bytes()[:4] == b"\x89PNG"
+    md = res.paths["table_md"].read_text()
+    assert "| RL* | ours |" in md and "| SL | ours |" in md and "zero" in md
+    data = json.loads(res.paths["table_json"].read_text())
+    assert data["paper"]["sl"]["cuboid"] == {"success": 15.2, "attempts": 3.83}
+    csv_lines = res.paths["table_csv"].read_text().splitlines()
+    assert len(csv_lines) == 1 + 4 * 3  # rl_star, bootstrap, sl, zero x 3 objects
+
+
+def test_quick_preset_is_the_demo_job():
+    q = ReproduceConfig.quick_preset()
+    assert q.quick and q.bootstrap and q.policies == ("rl_star",)
+    assert q.train_configs["rl_star"].endswith("_quick")
+    assert set(q.objects) == set(paper.TRAINING_OBJECTS)
+
+
+def test_cli_evaluate_scripted_oracle(tmp_path, monkeypatch, capsys):
+    import tactinsert.baselines as bl
+    import tactinsert.evaluation as ev
+    from test_evaluation import SCALE
+
+    monkeypatch.setattr(ev, "make_env", fake_factory(0.0))
+    monkeypatch.setattr(bl, "_default_action_scale", lambda: np.asarray(SCALE))
+    rc = main(
+        [
+            "evaluate",
+            "oracle",
+            "--objects",
+            "cylinder,cuboid",
+            "--trials",
+            "5",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "100.0" in out and (tmp_path / "summary.json").is_file()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert [o["object"] for o in s["objects"]] == ["cylinder", "cuboid"]
+    assert main(["evaluate", "oracle", "--objects", "teapot"]) == 1
+
+
+def test_env_opts_parse_json_values_else_strings():
+    from tactinsert.commands.evaluate import parse_env_opts, parse_objects
+
+    assert parse_env_opts(["decide_by=truth", "randomize_sensor=true", "x=0.5"]) == {
+        "decide_by": "truth",
+        "randomize_sensor": True,
+        "x": 0.5,
+    }
+    with pytest.raises(ValueError):
+        parse_env_opts(["novalue"])
+    assert parse_objects("novel") == paper.NOVEL_OBJECTS
+    assert parse_objects("cuboid, charger") == ("cuboid", "charger")
+
+
+def _result(policy: str, success: dict[str, list[bool]], attempts: int = 2):
+    from tactinsert.evaluation import EvalConfig, EvalResult, ObjectResult, TrialRecord
+
+    trials = [
+        TrialRecord(policy, o, i, 0.001 * i, 0.0, 0.0, i, s, attempts if s else 15,
+                    "success" if s else "max_attempts", 0.0, 0.0, 0.0, 0.0)
+        for o, ss in success.items()
+        for i, s in enumerate(ss)
+    ]  # fmt: skip
+    objs = [
+        ObjectResult.from_trials(policy, o, [t for t in trials if t.object == o]) for o in success
+    ]
+    cfg = EvalConfig(objects=tuple(success), trials=len(next(iter(success.values()))))
+    return EvalResult(policy, cfg, objs, trials)
+
+
+def test_findings_follow_the_numbers():
+    from tactinsert.reproduce import findings
+
+    n = 40
+    allobj = paper.TABLE_OBJECTS
+
+    def rates(**r):
+        return {
+            o: [i < round(n * r.get(o, r.get("default", 0.5))) for i in range(n)] for o in allobj
+        }
+
+    star = _result("rl_star", rates(default=0.95), attempts=2)
+    sl = _result("sl", rates(default=0.5))
+    nocur = _result("rl_no_curriculum", rates(default=0.95), attempts=4)  # as good, slower
+    rgb = _result(
+        "rl_rgb", rates(default=0.95, big_bottle=0.3, small_bottle=0.3, charger=0.3, paper_box=0.3)
+    )
+    ft = _result("rl_ft", rates(default=1.0, cuboid=0.5, charger=0.5, paper_box=0.5))
+    f = {
+        x.claim.split(" ")[0] + x.claim.split(" ")[1]: x
+        for x in findings([star, sl, nocur, rgb, ft])
+    }
+    assert f["RL*inserts"].holds is True and "McNemar" in f["RL*inserts"].evidence
+    assert f["Thecurriculum"].holds is False  # same successes: not better (p = 1)
+    assert f["Flowgeneralizes"].holds is True
+    assert f["F/Tis"].holds is True
+    # RL* 95 % on every object and 2 attempts: above the paper's 89.6 % cuboid but below 97.1 %.
+    assert f["RL*at"].holds is False and "cylinder 95.0 %" in f["RL*at"].evidence
+    # Missing rows are reported as not evaluated, not as failures.
+    g = findings([star])
+    assert [x.holds for x in g][:4] == [None, None, None, None]
+
+
+def test_failure_table_splits_the_protocol_distribution_in_halves():
+    from tactinsert.evaluation import TrialRecord, sample_trials
+    from tactinsert.plots import failure_table
+
+    plan = sample_trials("cuboid", 2000, 0)
+    r_cut = paper.EVAL_XY_RANGE * math.sqrt(2 / math.pi)
+    trials = []
+    for i, (x, y, th) in enumerate(plan.errors):
+        both = abs(th) > paper.EVAL_THETA_RANGE / 2 and math.hypot(x, y) > r_cut
+        trials.append(
+            TrialRecord("p", "cuboid", i, x, y, th, 0, not both, 1, "", 0.0, 0.0, 0.0, 0.0)
+        )
+    q = failure_table(trials)
+    assert q["large_theta_large_xy"] == 0.0 and q["small_theta_small_xy"] == 100.0
+    for k in ("small_theta_small_xy", "small_theta_large_xy", "large_theta_small_xy"):
+        assert q[k + "_n"] == pytest.approx(500, abs=80)  # each quadrant about a quarter

@@ -1,0 +1,336 @@
+"""Training: configs, curriculum, trainer end to end on the fake env, resume, frozen phase."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+import torch
+
+from tactinsert.agents import SLPolicy, load_policy
+from tactinsert.training import config as C
+from tactinsert.training import read_metrics, train
+from tactinsert.training.curriculum import Curriculum
+from tactinsert.training.fake_env import FakeInsertionEnv
+from tactinsert.training.trainer import METRIC_FIELDS, Trainer, load_checkpoint
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def tiny(name: str, budget: int = 30, **over) -> C.TrainConfig:
+    """A named config on the fake env with tiny networks and budgets (same procedure)."""
+    cfg = C.get_config(name)
+    n = cfg.network
+    net = dataclasses.replace(
+        n,
+        conv_channels=(4, 4, 4, 4),
+        features=16,
+        lstm_hidden=16,
+        lstm_layers=1,
+        mlp_hidden=(16, 16),
+        critic_hidden=(32, 32),
+    )
+    stages = cfg.curriculum.stages
+    if len(stages) > 1:
+        stages = C.curriculum_stages(scale=0.01)  # 2, 2, 2, 4, 4, 6 attempts, then the hole
+    cfg = dataclasses.replace(
+        cfg,
+        budget=budget if cfg.algo == "td3" else cfg.budget,
+        env=dataclasses.replace(cfg.env, backend="fake"),
+        network=net,
+        td3=dataclasses.replace(cfg.td3, batch_size=16),
+        bootstrap=dataclasses.replace(
+            cfg.bootstrap,
+            attempts=20,
+            heldout_attempts=10,
+            regression=dataclasses.replace(cfg.bootstrap.regression, epochs=2),
+        ),
+        curriculum=dataclasses.replace(cfg.curriculum, stages=stages, window=5),
+        exploration=dataclasses.replace(cfg.exploration, frozen_episodes=2, learning_starts=16),
+        sl=dataclasses.replace(
+            cfg.sl,
+            attempts_per_env=10,
+            heldout_attempts=8,
+            regression=dataclasses.replace(cfg.sl.regression, epochs=2),
+        ),
+        run=dataclasses.replace(cfg.run, tensorboard=False, checkpoint_every=3),
+    )
+    return dataclasses.replace(cfg, **over)
+
+
+# -- configs ---------------------------------------------------------------------------------
+def test_named_configs_roundtrip_and_describe_the_paper() -> None:
+    for name in C.config_names():
+        cfg = C.get_config(name)
+        assert C.TrainConfig.from_dict(json.loads(cfg.to_json())) == cfg
+    star = C.get_config("rl_star")
+    envs = [s.env for s in star.curriculum.stages]
+    assert envs == ["line_wall"] * 4 + ["corner_wall", "u_wall", "hole"]
+    assert [len(s.objects) for s in star.curriculum.stages[:4]] == [1, 2, 3, 4]
+    assert star.budget == 3000 and star.bootstrap.attempts == 300
+    assert star.bootstrap.env == "line_wall" and star.exploration.frozen_episodes == 50
+    assert star.curriculum.window == 30 and star.curriculum.max_std == 1.0
+    assert star.td3.gamma == 0.99 and star.network.lstm_hidden == 512
+    assert star.network.mlp_hidden == (512, 256) and star.network.conv_kernels == (5, 3, 3, 3)
+    assert [s.env for s in C.get_config("rl_no_curriculum").curriculum.stages] == ["hole"]
+    ft = C.get_config("rl_ft")
+    assert ft.env.obs_mode == "ft" and ft.network.actor == "ft" and ft.bootstrap.enabled
+    assert [s.env for s in ft.curriculum.stages] == ["hole"]
+    assert C.get_config("rl_rgb").env.obs_mode == "rgb"
+    assert C.get_config("sl").algo == "sl"
+    q = C.get_config("rl_star_quick")
+    assert q.budget == C.QUICK_BUDGET and q.network.lstm_hidden < 512
+    with pytest.raises(ValueError, match="rl_star"):
+        C.get_config("nope")
+    with pytest.raises(ValueError, match="unknown keys"):
+        C.TrainConfig.from_dict({"bogus": 1})
+
+
+def test_curriculum_stop_rule_budget_and_end() -> None:
+    cfg = C.CurriculumConfig(
+        stages=(
+            C.StageConfig("line_wall", ("cylinder",), budget=100, threshold=5.0),
+            C.StageConfig("hole", ("cylinder",), budget=None, threshold=5.0),
+        ),
+        window=3,
+        max_std=1.0,
+    )
+    cur = Curriculum(cfg)
+    assert not cur.record(6.0, 2).advanced and not cur.record(6.5, 2).advanced  # window not full
+    ev = cur.record(9.0, 2)  # mean 7.2 > 5 but std 1.3 > 1
+    assert not ev.advanced
+    ev = cur.record(6.0, 2)  # window 6.5, 9, 6: std 1.35
+    assert not ev.advanced
+    cur.record(6.2, 2)
+    ev = cur.record(6.4, 2)  # window 6.0, 6.2, 6.4: mean 6.2, std 0.16
+    assert ev.advanced and ev.reason == "stop_rule" and cur.current.env == "hole"
+    assert len(cur.rewards) == 0 and cur.stage_attempts == 0
+    for _ in range(3):
+        ev = cur.record(7.0, 1)
+    assert ev.done and cur.done
+    # Stage budget.
+    cur = Curriculum(cfg)
+    ev = cur.record(-10.0, 100)
+    assert ev.advanced and ev.reason == "budget"
+
+
+# -- end to end ------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["rl_star", "sl", "rl_no_curriculum", "rl_rgb", "rl_ft"])
+def test_each_config_trains_end_to_end_on_the_fake_env(tmp_path, name) -> None:
+    cfg = tiny(name, budget=25)
+    run = train(cfg, tmp_path / name, progress=False)
+    for f in ("config.json", "metrics.csv", "checkpoint.pt", "policy.pt", "summary.json"):
+        assert (run / f).is_file(), f
+    saved = C.TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+    assert saved == cfg
+    rows = read_metrics(run)
+    assert rows and list(rows[0]) == list(METRIC_FIELDS)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["finished"]
+    if cfg.algo == "td3":
+        assert summary["attempts_total"] >= 25
+        assert int(rows[-1]["attempts_total"]) == summary["attempts_total"]
+        assert sum(int(r["attempts"]) for r in rows) == summary["attempts_total"]
+        assert any(np.isfinite(float(r["critic_loss"])) for r in rows)
+        assert (run / "bootstrap.json").is_file()
+    else:
+        assert (run / "sl.json").is_file()
+        assert {r["stage_name"] for r in rows} == {f"sl:{e}" for e in cfg.sl.envs}
+        sl = load_policy(run)
+        assert isinstance(sl, SLPolicy)
+        obs = np.random.default_rng(0).standard_normal((2, 12, 4, 24, 32)).astype(np.float32)
+        np.testing.assert_allclose(
+            sl.predict_error(obs), -sl.act_batch(obs) * FakeInsertionEnv.ACTION_SCALE, rtol=1e-6
+        )
+    pol = load_policy(run)
+    shape = {"flow": (12, 4, 24, 32), "rgb": (12, 6, 48, 64), "ft": (32, 5)}[cfg.env.obs_mode]
+    dtype = np.uint8 if cfg.env.obs_mode == "rgb" else np.float32
+    a = pol.act(np.zeros(shape, dtype))
+    assert a.shape == (3,) and np.all(np.abs(a) <= 1.0)
+
+
+def test_curriculum_runs_through_its_stages_in_order(tmp_path) -> None:
+    run = train(tiny("rl_star", budget=40), tmp_path / "r", progress=False)
+    rows = read_metrics(run)
+    stages = [int(r["stage"]) for r in rows]
+    assert stages == sorted(stages) and stages[-1] == 6  # reached the hole
+    first_objs = {r["object"] for r in rows if r["stage"] == "0"}
+    assert first_objs == {"cylinder"}
+    assert {r["env"] for r in rows if r["stage"] == "4"} == {"corner_wall"}
+
+
+def test_tensorboard_logs_are_written(tmp_path) -> None:
+    cfg = tiny("rl_no_curriculum", budget=10)
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, tensorboard=True))
+    run = train(cfg, tmp_path / "tb", progress=False)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for t in (
+        "episode/reward",
+        "episode/success",
+        "episode/attempts",
+        "curriculum/stage",
+        "loss/critic_loss",
+        "bootstrap/heldout_mse_before",
+    ):
+        assert t in tags, t
+
+
+def _params(ck: dict) -> dict[str, torch.Tensor]:
+    out = {}
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for k, v in ck["agent"][net].items():
+            out[f"{net}.{k}"] = v
+    for opt in ("actor_opt", "critic_opt"):
+        for i, st in ck["agent"][opt]["state"].items():
+            for k, v in st.items():
+                out[f"{opt}.{i}.{k}"] = v
+    return out
+
+
+def test_resume_is_bit_for_bit(tmp_path) -> None:
+    cfg = tiny("rl_star", budget=40)
+    straight = train(cfg, tmp_path / "straight", progress=False)
+    part = train(cfg, tmp_path / "part", budget=18, progress=False)
+    assert load_checkpoint(part / "checkpoint.pt")["counters"]["attempts_total"] < 40
+    resumed = train(cfg, tmp_path / "part", budget=40, resume=True, progress=False)
+    a, b = load_checkpoint(straight / "checkpoint.pt"), load_checkpoint(resumed / "checkpoint.pt")
+    pa, pb = _params(a), _params(b)
+    assert pa.keys() == pb.keys() and len(pa) > 20
+    for k in pa:
+        assert torch.equal(pa[k], pb[k]), k
+    assert a["counters"]["episode"] == b["counters"]["episode"]
+    keys = (
+        "episode",
+        "attempts_total",
+        "env",
+        "object",
+        "reward",
+        "success",
+        "stage",
+        "critic_loss",
+        "actor_loss",
+    )
+    ra, rb = read_metrics(straight), read_metrics(resumed)
+    assert [[r[k] for k in keys] for r in ra] == [[r[k] for k in keys] for r in rb]
+    assert a["replay"]["size"] == b["replay"]["size"]
+    np.testing.assert_array_equal(a["replay"]["obs"], b["replay"]["obs"])
+
+
+def test_frozen_phase_leaves_the_actor_unchanged(tmp_path) -> None:
+    cfg = tiny("rl_no_curriculum", budget=30)
+    cfg = dataclasses.replace(
+        cfg,
+        bootstrap=dataclasses.replace(cfg.bootstrap, enabled=False),
+        exploration=dataclasses.replace(cfg.exploration, frozen_episodes=10**6),
+    )
+    fresh = Trainer(cfg, tmp_path / "fresh", progress=False)
+    actor0 = {k: v.clone() for k, v in fresh.agent.actor.state_dict().items()}
+    critic0 = {k: v.clone() for k, v in fresh.agent.critic.state_dict().items()}
+    fresh.close()
+    ck = load_checkpoint(train(cfg, tmp_path / "frozen", progress=False) / "checkpoint.pt")
+    assert ck["agent"]["updates"] > 10
+    for k, v in ck["agent"]["actor"].items():
+        assert torch.equal(v, actor0[k]), k
+    assert any(not torch.equal(v, critic0[k]) for k, v in ck["agent"]["critic"].items())
+    # The same run without the freeze does change the actor (the check can fail).
+    cfg2 = dataclasses.replace(
+        cfg, exploration=dataclasses.replace(cfg.exploration, frozen_episodes=0)
+    )
+    ck2 = load_checkpoint(train(cfg2, tmp_path / "free", progress=False) / "checkpoint.pt")
+    assert any(not torch.equal(v, actor0[k]) for k, v in ck2["agent"]["actor"].items())
+
+
+def test_bootstrap_lowers_the_heldout_error(tmp_path) -> None:
+    cfg = tiny("rl_star", budget=1)
+    cfg = dataclasses.replace(
+        cfg,
+        bootstrap=dataclasses.replace(
+            cfg.bootstrap,
+            attempts=300,
+            heldout_attempts=100,
+            regression=dataclasses.replace(cfg.bootstrap.regression, epochs=15, lr=1e-3),
+        ),
+    )
+    run = train(cfg, tmp_path / "b", progress=False)
+    res = json.loads((run / "bootstrap.json").read_text())
+    assert res["train_points"] == 300 and res["heldout_points"] == 100
+    # The fake line wall reveals x only: the x error must drop well below the untrained actor's.
+    assert res["heldout_after"]["rmse_x_mm"] < 0.5 * res["heldout_before"]["rmse_x_mm"]
+    assert res["heldout_after"]["mse"] < res["heldout_before"]["mse"]
+
+
+def test_ctrl_c_stops_after_the_episode_with_a_usable_checkpoint(tmp_path, monkeypatch) -> None:
+    cfg = tiny("rl_no_curriculum", budget=40)
+    original = Trainer.run_episode
+
+    def interrupted(self):
+        row = original(self)
+        if self.episode == 4:
+            os.kill(os.getpid(), signal.SIGINT)  # the real signal path: the handler sets a flag
+        return row
+
+    monkeypatch.setattr(Trainer, "run_episode", interrupted)
+    handler_before = signal.getsignal(signal.SIGINT)
+    run = train(cfg, tmp_path / "c", progress=False)
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["counters"]["episode"] == 4 and not ck["counters"]["finished"]
+    assert len(read_metrics(run)) == 4
+    assert signal.getsignal(signal.SIGINT) is handler_before  # the trainer restored it
+    monkeypatch.setattr(Trainer, "run_episode", original)
+    train(cfg, run, resume=True, progress=False)
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["counters"]["finished"] and ck["counters"]["attempts_total"] >= 40
+
+
+def test_cli_train_and_resume(tmp_path, monkeypatch) -> None:
+    import tactinsert.training
+    from tactinsert import cli
+
+    monkeypatch.setattr(tactinsert.training, "get_config", lambda name: tiny("rl_ft", 10))
+    out = tmp_path / "cli"
+    assert cli.main(["train", "--config", "rl_ft", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "--config",
+                "rl_ft",
+                "--out",
+                str(out),
+                "--budget",
+                "20",
+                "--resume",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert load_checkpoint(out / "checkpoint.pt")["counters"]["attempts_total"] >= 20
+    assert (
+        cli.main(
+            [
+                "train",
+                "--config",
+                "rl_ft",
+                "--out",
+                str(tmp_path / "none"),
+                "--resume",
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
