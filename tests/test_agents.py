@@ -22,14 +22,7 @@ from tactinsert.agents.sl import (
 )
 from tactinsert.agents.td3 import TD3, TD3Config
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """One torch thread: the machine is shared and small; restores the count afterwards."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 TINY = {"conv_channels": (4, 4, 4, 4), "features": 16, "lstm_hidden": 16, "mlp_hidden": (16, 16)}

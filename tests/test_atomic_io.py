@@ -34,3 +34,14 @@ def test_bad_mode_rejected(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         with atomic_io.atomic_open(tmp_path / "x", "a"):
             pass
+
+
+def test_written_file_has_the_usual_mode(tmp_path):
+    import os
+    import stat
+
+    p = tmp_path / "r.txt"
+    atomic_io.write_text(p, "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask

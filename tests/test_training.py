@@ -18,13 +18,7 @@ from tactinsert.training.curriculum import Curriculum
 from tactinsert.training.fake_env import FakeInsertionEnv
 from tactinsert.training.trainer import METRIC_FIELDS, Trainer, load_checkpoint
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(name: str, budget: int = 30, **over) -> C.TrainConfig:

@@ -18,12 +18,7 @@ from test_training import tiny
 HAS_SENSOR = importlib.util.find_spec("tactinsert.sensor_model") is not None
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def sim(name: str, budget: int, boot: int = 12, **env_kwargs) -> object:

@@ -30,6 +30,7 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file open()'s usual mode
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -55,6 +56,12 @@ def write_with(path: str | os.PathLike[str], writer: Callable[[IO[bytes]], None]
     """Atomically write a file produced by ``writer(binary_file)``, e.g. ``torch.save``."""
     with atomic_open(path, "wb") as f:
         writer(f)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _json_default(obj: Any) -> Any:

@@ -7,8 +7,9 @@ at a planar offset set by the grasp, so the hand pose for an error, and the new 
 action in the gripper frame, are computed here (``hand_pose_for_error``, ``apply_action``).
 
 The decision follows the paper: the attempt is *blocked* when the tactile slip detector
-(``tactinsert.tracking`` via ``tactinsert.sensors``) fires during the descent, *inserted*
-otherwise. The simulator's truth (did the object reach the insertion depth) is kept beside it.
+(``tactinsert.tracking`` via ``tactinsert.sensors.BlockedDetector``: strong slip evidence that
+persists, not a brush along a wall edge) fires during the descent, *inserted* otherwise. The
+simulator's truth (did the object reach the insertion depth) is kept beside it.
 ``decide_by="truth"`` uses the truth instead (and needs no tactile images).
 """
 
@@ -99,7 +100,7 @@ def run_attempt(
     if sensor is not None and not rec.unstable:
         reading = sensor.read(rec, None if cfg.frames is None else np.asarray(cfg.frames))
     if cfg.decide_by == "detector" and reading is not None:
-        blocked = reading.slipped
+        blocked = reading.slipped if reading.blocked is None else reading.blocked
     elif rec.inserted is not None:
         blocked = not rec.inserted
     else:

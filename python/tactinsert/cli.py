@@ -16,14 +16,14 @@ from tactinsert import __version__
 # Modules that own a subcommand, in the order ``tactinsert --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "tactinsert.commands.info",
-    "tactinsert.commands.evaluate",
-    "tactinsert.commands.reproduce",
-    "tactinsert.commands.train",
-    "tactinsert.commands.scene",
-    "tactinsert.commands.probe",
-    "tactinsert.commands.bench",
     "tactinsert.commands.render",
     "tactinsert.commands.track",
+    "tactinsert.commands.scene",
+    "tactinsert.commands.probe",
+    "tactinsert.commands.train",
+    "tactinsert.commands.evaluate",
+    "tactinsert.commands.reproduce",
+    "tactinsert.commands.bench",
 )
 
 

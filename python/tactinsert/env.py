@@ -24,9 +24,13 @@ One ``step`` is one insertion attempt. The episode:
 
 Blocked or inserted: ``decide_by="detector"`` (default, as the paper's robot) takes marker_track's
 slip detector over the contact window; ``decide_by="truth"`` takes the simulator's truth (the
-object reached 4 mm below the fixture top). The probe (docs/results.md) measured the detector's
-agreement with the truth at 0.65 in the hole, almost all disagreements being "blocked" for an
-object that slid in while touching a wall: prefer ``"truth"`` for training until that improves.
+object reached 4 mm below the fixture top). The detector is ``tactinsert.sensors.BlockedDetector``
+(config ``blocked_detector``): strong slip evidence (45 % of the markers off the rigid fit, or the
+contact pushed along the gripper's vertical axis) that persists for 0.2 s. The tracker's raw
+per-frame slip flag agreed with the truth on only 0.64 of hole attempts (it fires whenever the
+object brushes a wall edge on its way in); the persistent decision agrees on 0.86-0.88, the rest
+being mostly attempts where the object was stopped and pushed up 0.5-3 mm in the grasp before it
+slid in (docs/results.md, probe section).
 ``render_all_frames=False`` renders and tracks only the 12 kept frames (2.5x faster).
 
 Vector envs: ``gym.make_vec("tactinsert/Insertion-v0", num_envs=N, vectorization_mode="async",
@@ -127,6 +131,9 @@ class EnvConfig:
     sensor_config: Any = None  # tactinsert.sensor_model.SensorConfig; None = defaults
     randomize_sensor: bool = False  # a SensorConfig.randomized(rng) per seeded reset
     render_all_frames: bool = True  # False: render/track only the 12 kept frames (faster)
+    tracker_config: Any = None  # tactinsert.tracking.TrackerConfig; None = its defaults
+    # how the tracker's slip evidence becomes "blocked" (tactinsert.sensors.BlockedDetector)
+    blocked_detector: Any = None  # None = BlockedDetector() defaults
 
     def __post_init__(self) -> None:
         if isinstance(self.objects, str):
@@ -180,7 +187,12 @@ class InsertionEnv(gym.Env):
         if sensor is None and needs_tactile:
             from tactinsert.sensors import SimGelSlimPair
 
-            sensor = SimGelSlimPair(cfg.sensor_config, seed=self._sensor_seed)
+            sensor = SimGelSlimPair(
+                cfg.sensor_config,
+                seed=self._sensor_seed,
+                tracker_config=cfg.tracker_config,
+                detector=cfg.blocked_detector,
+            )
         self.sensor = sensor
         self._frame_idx = frame_indices(cfg.descent.n_frames, FRAMES_KEPT)
         kept = None if cfg.render_all_frames else tuple(int(i) for i in self._frame_idx)

@@ -69,7 +69,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         theta_range=cfg.theta_range,
     )
     feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
-    errors, obj_ids, blocked, truth, unstable = [], [], [], [], []
+    errors, obj_ids, blocked, truth, unstable, raw = [], [], [], [], [], []
     t0 = time.perf_counter()
     for i in range(cfg.attempts):
         obj = cfg.objects[i % len(cfg.objects)]
@@ -85,6 +85,9 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         blocked.append(info["blocked"])
         truth.append(info["blocked_truth"])
         unstable.append(info["unstable"])
+        # the tracker's raw per-frame slip flag in any frame (the env's decision before
+        # BlockedDetector), kept to compare the two decisions on the same attempts
+        raw.append(res.reading.slipped if res.reading is not None else info["blocked"])
         if progress and (i + 1) % 200 == 0:
             rate = (i + 1) / (time.perf_counter() - t0)
             print(f"probe: {i + 1}/{cfg.attempts} attempts ({rate:.1f}/s)", flush=True)
@@ -95,6 +98,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         blocked=np.asarray(blocked, dtype=bool),
         blocked_truth=np.asarray(truth, dtype=bool),
         unstable=np.asarray(unstable, dtype=bool),
+        raw_slip=np.asarray(raw, dtype=bool),
     )
     return out
 
@@ -165,6 +169,13 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
         "missed_blocked": int((~b & t).sum()),
         "unstable": int(data["unstable"].sum()),
     }
+    raw = data.get("raw_slip")
+    if raw is not None:
+        results["raw_slip_flag"] = {
+            "agreement": float((raw == t).mean()) if len(raw) else float("nan"),
+            "false_blocked": int((raw & ~t).sum()),
+            "missed_blocked": int((~raw & t).sum()),
+        }
     return results
 
 
@@ -195,4 +206,10 @@ def markdown(res: dict[str, Any]) -> str:
         f"inserted both {sd['true_inserted']}, detector-only blocked {sd['false_blocked']}, "
         f"missed blocked {sd['missed_blocked']}; unstable {sd['unstable']})."
     )
+    raw = res.get("raw_slip_flag")
+    if raw is not None:
+        lines.append(
+            f"Raw tracker slip flag (any frame) on the same attempts: agreement {raw['agreement']:.3f} "
+            f"(detector-only blocked {raw['false_blocked']}, missed blocked {raw['missed_blocked']})."
+        )
     return "\n".join(lines) + "\n"

@@ -6,6 +6,14 @@ path: ``TrackingPath`` tracks each sensor's frames against its reference frame w
 decisions. ``SimGelSlimPair`` renders the frames with ``tactinsert.sensor_model.GelSlimSim`` from
 the object's pose in each pad frame (``tactinsert.robot.DescentRecord``); ``ReplaySensor`` feeds
 recorded frames (a folder of images per sensor) through the same path.
+
+Blocked or not: ``BlockedDetector`` turns the tracker's per-frame slip evidence into the
+attempt's decision. The tracker's own per-frame ``slip`` (a handful of markers off the rigid fit)
+also fires while the object merely brushes a wall edge on its way into the hole (tilt and local
+shear of the pad); a blocked object is stopped by the fixture and pushed up in the grasp for the
+rest of the window, so the decision asks for strong evidence (the stuck region broken: nearly
+half of the markers off the rigid fit, or the pad's contact pushed along the gripper's vertical
+axis, image rows, by a fifth of the marker spacing) that PERSISTS for ``persist_s``.
 """
 
 from __future__ import annotations
@@ -30,6 +38,10 @@ class TactileReading:
     contact: np.ndarray  # (F, P) bool, the detector's contact decision
     slip: np.ndarray  # (F, P) bool, the detector's slip decision
     slip_truth: np.ndarray | None = None  # (F, P) bool, the simulator's gel slip (sim only)
+    deviating: np.ndarray | None = None  # (F, P) int, markers off the rigid fit (tracker)
+    mean_shift: np.ndarray | None = None  # (F, P, 2) px, mean marker shift vs the reference
+    blocked_frames: np.ndarray | None = None  # (F,) bool, BlockedDetector's per-frame evidence
+    blocked: bool | None = None  # BlockedDetector's decision for the attempt
     markers_truth: np.ndarray | None = None  # (F, P, M, 2) true marker pixels (sim only)
     reference_markers: np.ndarray | None = None  # (M, 2) their rest positions (sim only)
     render_s: float = 0.0
@@ -37,8 +49,59 @@ class TactileReading:
 
     @property
     def slipped(self) -> bool:
-        """The detector saw slip on any sensor in any frame: the attempt was blocked."""
+        """The tracker's raw slip flag fired on any sensor in any frame (not the decision:
+        it also fires when the object brushes a wall on its way in; see ``blocked``)."""
         return bool(np.asarray(self.slip).any())
+
+
+@dataclass(frozen=True)
+class BlockedDetector:
+    """Blocked from the tracker's slip evidence (fractions of markers and of marker spacing, so
+    that it does not depend on the image size).
+
+    A frame shows block evidence when, on either sensor, at least ``deviating_fraction`` of the
+    markers deviate from the rigid fit of the motion since the first frame (the stuck region is
+    broken) or the mean marker shift along the image rows (the gripper's vertical axis: the object
+    pushed up in the grasp) reaches ``vertical_shift_spacings`` marker spacings. The attempt is
+    blocked when the evidence lasts ``persist_s`` seconds in a row (frames at ``frame_times``).
+    Measured on 2 x 240 hole attempts (docs/results.md, probe): agreement with the simulator's
+    truth 0.64 with the raw slip flag, about 0.88 with these defaults (0.86 held out)."""
+
+    deviating_fraction: float = 0.45
+    vertical_shift_spacings: float = 0.2
+    persist_s: float = 0.2
+
+    def frame_evidence(
+        self,
+        deviating: np.ndarray,
+        mean_shift: np.ndarray,
+        n_markers: Sequence[int],
+        spacing: Sequence[float],
+    ) -> np.ndarray:
+        """(F,) bool from deviating (F, P), mean_shift (F, P, 2) px and per-sensor counts."""
+        dev = np.asarray(deviating, dtype=np.float64) / np.maximum(
+            np.asarray(n_markers, dtype=np.float64), 1.0
+        )
+        shift_y = np.abs(np.nan_to_num(np.asarray(mean_shift, dtype=np.float64)[..., 1]))
+        pushed = shift_y >= self.vertical_shift_spacings * np.asarray(spacing, dtype=np.float64)
+        return ((dev >= self.deviating_fraction) | pushed).any(axis=1)
+
+    def decide(self, evidence: np.ndarray, frame_times: np.ndarray) -> bool:
+        """True when the evidence (F,) holds over ``persist_s`` s in a row (times (F,) s; a
+        frame counts for the interval up to the next one, the last for the median interval)."""
+        ev = np.asarray(evidence, dtype=bool)
+        t = np.asarray(frame_times, dtype=np.float64)
+        if ev.size == 0:
+            return False
+        dt = np.diff(t)
+        step = float(np.median(dt)) if dt.size else 1.0 / 60.0
+        spans = np.append(dt, step)
+        run = 0.0
+        for e, s in zip(ev, spans, strict=True):
+            run = run + s if e else 0.0
+            if run >= self.persist_s - 1e-9:
+                return True
+        return False
 
 
 class TrackingPath:
@@ -57,8 +120,22 @@ class TrackingPath:
             tracking.MarkerTracker.from_reference(np.ascontiguousarray(r), config) for r in refs
         ]
 
+    @property
+    def n_markers(self) -> list[int]:
+        return [t.n_markers for t in self.trackers]
+
+    @property
+    def spacing(self) -> list[float]:
+        return [float(t.reference.spacing) for t in self.trackers]
+
     def track(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(flow (F, P, gh, gw, 2), contact (F, P), slip (F, P))`` of frames (F, P, H, W, 3)."""
+        return self.analyse(rgb)[:3]
+
+    def analyse(
+        self, rgb: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``track`` plus the slip evidence: ``deviating (F, P)``, ``mean_shift (F, P, 2)``."""
         frames = np.ascontiguousarray(rgb)
         if frames.ndim != 5 or frames.shape[1] != len(self.trackers):
             raise ValueError(
@@ -68,7 +145,35 @@ class TrackingPath:
         flow = np.stack([np.asarray(r.flow, dtype=np.float32) for r in results], axis=1)
         contact = np.stack([np.asarray(r.contact, dtype=bool) for r in results], axis=1)
         slip = np.stack([np.asarray(r.slip, dtype=bool) for r in results], axis=1)
-        return flow, contact, slip
+        deviating = np.stack([np.asarray(r.deviating) for r in results], axis=1)
+        shift = np.stack([np.asarray(r.mean_shift, dtype=np.float64) for r in results], axis=1)
+        return flow, contact, slip, deviating, shift
+
+    def reading(
+        self,
+        rgb: np.ndarray,
+        frame_times: np.ndarray,
+        detector: BlockedDetector,
+        **extra: object,
+    ) -> TactileReading:
+        """Track ``rgb`` (F, P, H, W, 3) and decide blocked: a TactileReading (``extra``: its
+        other fields)."""
+        t0 = time.perf_counter()
+        flow, contact, slip, deviating, shift = self.analyse(rgb)
+        evidence = detector.frame_evidence(deviating, shift, self.n_markers, self.spacing)
+        blocked = detector.decide(evidence, frame_times)
+        return TactileReading(
+            rgb=rgb,
+            flow=flow,
+            contact=contact,
+            slip=slip,
+            deviating=deviating,
+            mean_shift=shift,
+            blocked_frames=evidence,
+            blocked=blocked,
+            track_s=time.perf_counter() - t0,
+            **extra,  # type: ignore[arg-type]
+        )
 
 
 class TactileSensor(Protocol):
@@ -102,12 +207,14 @@ class SimGelSlimPair:
         seed: int = 0,
         tracker_config: object | None = None,
         parallel: bool = False,
+        detector: BlockedDetector | None = None,
     ) -> None:
         from tactinsert.sensor_model import GelSlimSim
 
         self.parallel = parallel
         self.config = config
         self.tracker_config = tracker_config
+        self.detector = detector or BlockedDetector()
         self.sim = GelSlimSim(config, seed=seed)
         self._object: str | None = None
         self._grasp: np.ndarray | None = None
@@ -134,8 +241,11 @@ class SimGelSlimPair:
         if self._path is None or self._object is None:
             raise RuntimeError("start() must be called before read()")
         poses = np.asarray(record.pad_poses, dtype=np.float64)  # type: ignore[attr-defined]
+        times = getattr(record, "frame_times", None)
+        times = np.arange(len(poses)) / 60.0 if times is None else np.asarray(times, np.float64)
         if frames is not None:
             poses = poses[np.asarray(frames)]
+            times = times[np.asarray(frames)]
         poses = np.ascontiguousarray(poses)
         f, p = poses.shape[:2]
         h, w = self.sim.image_size
@@ -147,19 +257,15 @@ class SimGelSlimPair:
         )
         t1 = time.perf_counter()
         rgb = np.asarray(acq.rgb)
-        flow, contact, slip = self._path.track(rgb)
-        t2 = time.perf_counter()
         truth = getattr(acq, "slip", None)
-        return TactileReading(
-            rgb=rgb,
-            flow=flow,
-            contact=contact,
-            slip=slip,
+        return self._path.reading(
+            rgb,
+            times,
+            self.detector,
             slip_truth=None if truth is None else np.asarray(truth, dtype=bool),
             markers_truth=getattr(acq, "markers", None),
             reference_markers=getattr(acq, "reference_markers", None),
             render_s=t1 - t0,
-            track_s=t2 - t1,
         )
 
 
@@ -192,7 +298,12 @@ class ReplaySensor:
     """
 
     def __init__(
-        self, frames: np.ndarray, frames_per_read: int = 30, tracker_config: object | None = None
+        self,
+        frames: np.ndarray,
+        frames_per_read: int = 30,
+        tracker_config: object | None = None,
+        fps: float = 60.0,
+        detector: BlockedDetector | None = None,
     ) -> None:
         f = np.asarray(frames)
         if f.ndim != 5 or f.shape[-1] != 3 or f.dtype != np.uint8 or f.shape[0] < 2:
@@ -203,6 +314,8 @@ class ReplaySensor:
         self.n_pads = int(f.shape[1])
         self.frames_per_read = int(frames_per_read)
         self.tracker_config = tracker_config
+        self.fps = float(fps)
+        self.detector = detector or BlockedDetector()
         self._path: TrackingPath | None = None
         self._pos = 1
 
@@ -223,8 +336,5 @@ class ReplaySensor:
         idx = 1 + (self._pos - 1 + np.arange(self.frames_per_read)) % n
         self._pos = int(idx[-1]) + 1 if idx[-1] < n else 1
         rgb = np.ascontiguousarray(self.frames[idx])
-        t0 = time.perf_counter()
-        flow, contact, slip = self._path.track(rgb)
-        return TactileReading(
-            rgb=rgb, flow=flow, contact=contact, slip=slip, track_s=time.perf_counter() - t0
-        )
+        times = np.arange(1, len(idx) + 1) / self.fps
+        return self._path.reading(rgb, times, self.detector)

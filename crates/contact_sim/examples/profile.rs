@@ -4,6 +4,13 @@ use contact_sim::{FrameOut, Renderer, SensorConfig};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use std::time::Instant;
 
+/// This thread's CPU time (ns) from `/proc/thread-self/schedstat` (Linux), if available: on a
+/// shared machine it is not inflated by time-slicing as wall time is.
+fn cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
 fn main() {
     let r = Renderer::new(SensorConfig::default(), 0).unwrap();
     let obj = r.object_index("cylinder").unwrap();
@@ -18,6 +25,7 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(300);
     let t = Instant::now();
+    let c0 = cpu_ns();
     for k in 0..n {
         r.render_frame(
             obj,
@@ -34,10 +42,15 @@ fn main() {
             },
         );
     }
-    println!(
-        "frame: {:.3} ms",
-        t.elapsed().as_secs_f64() * 1e3 / n as f64
-    );
+    let wall = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    match (c0, cpu_ns()) {
+        (Some(a), Some(b)) => println!(
+            "frame: {:.3} ms wall, {:.3} CPU-ms",
+            wall,
+            (b - a) as f64 * 1e-6 / n as f64
+        ),
+        _ => println!("frame: {wall:.3} ms wall"),
+    }
     if std::env::var("ONLY_FRAME").is_ok() {
         return;
     }

@@ -217,6 +217,7 @@ pub struct PatchStats {
 /// Writes the indentation depth (m, >= 0) of `model` at `pose` into `depth` (nx * ny, row-major;
 /// it must be zero on entry) and `surf_z` (the object's surface z where depth > 0). Returns the
 /// bounding box of the cells written, None without contact.
+#[inline(always)]
 pub fn rasterize_depth(
     model: &ObjectModel,
     pose: &Pose,
@@ -344,6 +345,7 @@ pub fn rasterize_depth(
 }
 
 /// Area, centroid, maximum depth and normal-force estimate of the patch inside `bbox`.
+#[inline(always)]
 pub fn patch_stats(
     depth: &[f32],
     grid: &PadGrid,

@@ -368,6 +368,7 @@ impl ObjectSpec {
 
     /// Texture relief (m, >= 0) at a point of the object's surface, object frame.
     /// Procedural solid textures: no parametrisation of the surface is needed.
+    #[inline(always)]
     pub fn texture_height(&self, p: [f64; 3]) -> f64 {
         let a = self.texture_amplitude;
         let (x, y, z) = (p[0] * 1e3, p[1] * 1e3, p[2] * 1e3); // millimetres

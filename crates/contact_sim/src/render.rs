@@ -18,6 +18,11 @@ use crate::shear::{bilinear_f32, bilinear_vec, coulomb, Motion, ShearGrids};
 const PHASES: usize = 16;
 const NOISE_ROWS: usize = 97;
 const NOISE_SHIFT: usize = 61;
+/// Horizontal weights (eighths) of the 4 pixel columns between two cell centres for
+/// `grid_step` 4, and per interleaved RGB value of those columns.
+const FULL_RUN: [i16; 4] = [1, 3, 5, 7];
+const FULL_WB: [i16; 12] = [1, 1, 1, 3, 3, 3, 5, 5, 5, 7, 7, 7];
+const FULL_WA: [i16; 12] = [7, 7, 7, 5, 5, 5, 3, 3, 3, 1, 1, 1];
 
 /// Per-frame summary, all in SI units.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -55,9 +60,13 @@ pub struct Scratch {
     delta: Vec<i16>,
     row_a: Vec<i16>,
     row_b: Vec<i16>,
-    row_t: Vec<i16>,
     col_i: Vec<u32>,
     col_f: Vec<i16>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    dc0: Vec<f32>,
+    dc1: Vec<f32>,
+    dc2: Vec<f32>,
     runs: Vec<(u32, u32, u32)>,
     shear: ShearGrids,
 }
@@ -72,7 +81,8 @@ pub struct Renderer {
     pub ref_markers: Vec<[f64; 2]>,
     pub ref_markers_px: Vec<[f32; 2]>,
     background: Vec<u8>,
-    light_cells: Vec<[f32; 3]>,
+    /// Each light's intensity at the shading-grid cells, one array per light.
+    light_soa: [Vec<f32>; 3],
     light_dirs: [[f64; 3]; 3],
     light_rgb: [[f64; 3]; 3],
     /// Noise tile split into its positive and negative parts (saturating u8 arithmetic).
@@ -100,6 +110,14 @@ fn splitmix(mut x: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// `dst = src + pos - neg`, saturating (u8): the background plus its noise.
+#[inline(always)]
+fn noisy_copy(dst: &mut [u8], src: &[u8], pos: &[u8], neg: &[u8]) {
+    for (((d, &s), &p), &n) in dst.iter_mut().zip(src).zip(pos).zip(neg) {
+        *d = s.saturating_add(p).saturating_sub(n);
+    }
 }
 
 impl Renderer {
@@ -249,6 +267,7 @@ impl Renderer {
             let total: f64 = w.iter().sum();
             w.iter().map(|v| (v / total) as f32).collect()
         };
+        let light_soa = [0, 1, 2].map(|l| light_cells.iter().map(|c| c[l]).collect());
         Ok(Renderer {
             cfg,
             grid,
@@ -256,7 +275,7 @@ impl Renderer {
             ref_markers,
             ref_markers_px,
             background,
-            light_cells,
+            light_soa,
             light_dirs,
             light_rgb,
             noise_pos: noise.iter().map(|&v| v.max(0) as u8).collect(),
@@ -312,9 +331,13 @@ impl Renderer {
             delta: vec![0; n * 3],
             row_a: Vec::with_capacity(self.cfg.image_width * 3),
             row_b: Vec::with_capacity(self.cfg.image_width * 3),
-            row_t: Vec::with_capacity(self.cfg.image_width * 3),
             col_i: Vec::with_capacity(self.cfg.image_width),
             col_f: Vec::with_capacity(self.cfg.image_width),
+            gx: Vec::with_capacity(self.grid.nx),
+            gy: Vec::with_capacity(self.grid.nx),
+            dc0: Vec::with_capacity(self.grid.nx),
+            dc1: Vec::with_capacity(self.grid.nx),
+            dc2: Vec::with_capacity(self.grid.nx),
             runs: Vec::with_capacity(self.grid.nx + 2),
             shear: ShearGrids::new(&self.sgrid, &self.cfg),
         }
@@ -350,7 +373,7 @@ impl Renderer {
     }
 
     /// Writes background row `y` plus its noise into `dst`.
-    #[inline]
+    #[inline(always)]
     fn background_row(&self, oy: usize, ox: usize, y: usize, dst: &mut [u8]) {
         let rowlen = dst.len();
         let src = &self.background[y * rowlen..(y + 1) * rowlen];
@@ -362,12 +385,11 @@ impl Renderer {
         let start = nr * self.noise_stride + ox;
         let pos = &self.noise_pos[start..start + rowlen];
         let neg = &self.noise_neg[start..start + rowlen];
-        for (((d, &s), &p), &n) in dst.iter_mut().zip(src).zip(pos).zip(neg) {
-            *d = s.saturating_add(p).saturating_sub(n);
-        }
+        noisy_copy(dst, src, pos, neg);
     }
 
     #[doc(hidden)]
+    #[inline(always)]
     pub fn draw_markers(&self, pos: &[[f64; 2]], rgb: &mut [u8]) {
         let (w, h) = (self.cfg.image_width as i64, self.cfg.image_height as i64);
         let (sw, sh) = (self.sprite_w, self.sprite_h);
@@ -413,7 +435,43 @@ impl Renderer {
 
     /// Renders one frame of object `object` (a catalogue index) at `pose` in the pad frame,
     /// with the gel stuck to it since `grasp`; `frame_key` picks the noise.
+    ///
+    /// On x86-64 CPUs with AVX2 the same code runs compiled for AVX2 (detected at run time;
+    /// no FMA contraction, so the frames are bit-identical to the baseline build's).
     pub fn render_frame(
+        &self,
+        object: usize,
+        pose: &Pose,
+        grasp: &Pose,
+        frame_key: u64,
+        s: &mut Scratch,
+        out: FrameOut<'_>,
+    ) -> FrameStats {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.render_frame_avx2(object, pose, grasp, frame_key, s, out) };
+        }
+        self.render_frame_impl(object, pose, grasp, frame_key, s, out)
+    }
+
+    /// `render_frame_impl` compiled for AVX2. Safety: the CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn render_frame_avx2(
+        &self,
+        object: usize,
+        pose: &Pose,
+        grasp: &Pose,
+        frame_key: u64,
+        s: &mut Scratch,
+        out: FrameOut<'_>,
+    ) -> FrameStats {
+        self.render_frame_impl(object, pose, grasp, frame_key, s, out)
+    }
+
+    #[inline(always)]
+    fn render_frame_impl(
         &self,
         object: usize,
         pose: &Pose,
@@ -521,6 +579,7 @@ impl Renderer {
     }
 
     /// Gel displacement (m) at pad point (x, y) for the frame whose grids are in `s`.
+    #[inline(always)]
     fn displacement_at(&self, s: &Scratch, motion: &Motion, x: f64, y: f64) -> [f64; 2] {
         let d = bilinear_f32(&s.depth, &self.grid, x, y);
         let base = if d > 0.0 {
@@ -538,6 +597,7 @@ impl Renderer {
 
     /// Re-shades the patch's bounding box: texture, gel smoothing, normals, three lights.
     #[allow(clippy::needless_range_loop)] // index loops over the 3 lights x 3 channels
+    #[inline(always)]
     fn shade_patch(
         &self,
         model: &ObjectModel,
@@ -616,7 +676,8 @@ impl Renderer {
                 *d = a + t;
             }
         }
-        // Shading change of each cell (f32; reciprocals hoisted out of the loop).
+        // Shading change of each cell (f32; reciprocals hoisted out of the loop). Per row:
+        // the slopes first (one-sided at the region's border), then a branch-free cell loop.
         let inv2h = (1.0 / (2.0 * grid.cell)) as f32;
         let inv1h = (1.0 / grid.cell) as f32;
         let gain = cfg.shading_gain as f32;
@@ -624,24 +685,54 @@ impl Renderer {
         let ld: [[f32; 3]; 3] = self.light_dirs.map(|d| d.map(|v| v as f32));
         let inv_lz: [f32; 3] = self.light_dirs.map(|d| (1.0 / d[2]) as f32);
         let rgb_l: [[f32; 3]; 3] = self.light_rgb.map(|d| d.map(|v| v as f32));
+        s.gx.clear();
+        s.gx.resize(w_reg, 0.0);
+        s.gy.clear();
+        s.gy.resize(w_reg, 0.0);
+        for v in [&mut s.dc0, &mut s.dc1, &mut s.dc2] {
+            v.clear();
+            v.resize(w_reg, 0.0);
+        }
         for j in r.j0..=r.j1 {
             // Rows above and below (one-sided at the region's border).
             let (jl, jr) = (j.max(r.j0 + 1) - 1, (j + 1).min(r.j1));
             let gyk = if jr - jl == 2 { inv2h } else { inv1h };
-            let (row, up, down) = (j * nx, jl * nx, jr * nx);
-            for i in r.i0..=r.i1 {
-                let k = row + i;
-                let (il, ir) = (i.max(r.i0 + 1) - 1, (i + 1).min(r.i1));
-                let gxk = if ir - il == 2 { inv2h } else { inv1h };
-                let gx = (s.rdepth[row + ir] - s.rdepth[row + il]) * gxk;
-                let gy = (s.rdepth[down + i] - s.rdepth[up + i]) * gyk;
-                let out = &mut s.delta[k * 3..k * 3 + 3];
-                if gx == 0.0 && gy == 0.0 {
-                    out.copy_from_slice(&[0; 3]);
-                    continue;
+            let (row, up, down) = (j * nx + r.i0, jl * nx + r.i0, jr * nx + r.i0);
+            let rd = &s.rdepth[row..row + w_reg];
+            for ((g, &a), &b) in
+                s.gy.iter_mut()
+                    .zip(&s.rdepth[up..up + w_reg])
+                    .zip(&s.rdepth[down..down + w_reg])
+            {
+                *g = (b - a) * gyk;
+            }
+            if w_reg >= 3 {
+                for (g, w3) in s.gx[1..w_reg - 1].iter_mut().zip(rd.windows(3)) {
+                    *g = (w3[2] - w3[0]) * inv2h;
                 }
+            }
+            if w_reg >= 2 {
+                s.gx[0] = (rd[1] - rd[0]) * inv1h;
+                s.gx[w_reg - 1] = (rd[w_reg - 1] - rd[w_reg - 2]) * inv1h;
+            } else {
+                s.gx[0] = 0.0;
+            }
+            // Per light channel, structure of arrays, so that the cell loop vectorises.
+            let (l0, l1, l2) = (
+                &self.light_soa[0][row..row + w_reg],
+                &self.light_soa[1][row..row + w_reg],
+                &self.light_soa[2][row..row + w_reg],
+            );
+            for (t, (((gx, gy), (d0, d1)), d2)) in
+                s.gx.iter()
+                    .zip(&s.gy)
+                    .zip(s.dc0.iter_mut().zip(s.dc1.iter_mut()))
+                    .zip(s.dc2.iter_mut())
+                    .enumerate()
+            {
+                let (gx, gy) = (*gx, *gy);
+                let lc = [l0[t], l1[t], l2[t]];
                 let nn = 1.0 / (gx * gx + gy * gy + 1.0).sqrt();
-                let lc = self.light_cells[k];
                 let mut dc = [0.0f32; 3];
                 for l in 0..3 {
                     let d = &ld[l];
@@ -655,9 +746,24 @@ impl Renderer {
                     }
                 }
                 // In 1/8 intensity levels, clamped to +-255 levels (i16 arithmetic below).
-                for c in 0..3 {
-                    out[c] = (dc[c] * 8.0).clamp(-2040.0, 2040.0) as i16;
-                }
+                *d0 = (dc[0] * 8.0).clamp(-2040.0, 2040.0);
+                *d1 = (dc[1] * 8.0).clamp(-2040.0, 2040.0);
+                *d2 = (dc[2] * 8.0).clamp(-2040.0, 2040.0);
+            }
+            let out = &mut s.delta[row * 3..(row + w_reg) * 3];
+            for (((((o, &gx), &gy), &a), &b), &c) in out
+                .chunks_exact_mut(3)
+                .zip(&s.gx)
+                .zip(&s.gy)
+                .zip(&s.dc0)
+                .zip(&s.dc1)
+                .zip(&s.dc2)
+            {
+                // A flat cell changes nothing (exactly, whatever the rounding of the lights).
+                let flat = gx == 0.0 && gy == 0.0;
+                o[0] = if flat { 0 } else { a as i16 };
+                o[1] = if flat { 0 } else { b as i16 };
+                o[2] = if flat { 0 } else { c as i16 };
             }
         }
         // Bilinear interpolation to pixels, added to the noisy background.
@@ -693,19 +799,31 @@ impl Renderer {
                       delta: &[i16],
                       runs: &[(u32, u32, u32)],
                       col_f: &[i16]| {
-            out.clear();
+            out.resize(npx, 0);
             for &(i, t0, n) in runs {
                 let k = (j * nx + i as usize) * 3;
-                let (a0, a1, a2) = (delta[k], delta[k + 1], delta[k + 2]);
-                let (b0, b1, b2) = (delta[k + 3], delta[k + 4], delta[k + 5]);
-                for &wb in &col_f[t0 as usize..(t0 + n) as usize] {
+                let ab: &[i16; 6] = delta[k..k + 6].try_into().unwrap();
+                let (t0, t1) = (t0 as usize, (t0 + n) as usize);
+                if n == 4 && col_f[t0..t1] == FULL_RUN {
+                    // The common run (4 px columns, weights 1, 3, 5, 7 eighths), 12 lanes.
+                    let o: &mut [i16; 12] = (&mut out[t0 * 3..t1 * 3]).try_into().unwrap();
+                    for q in 0..12 {
+                        let (wa, wb) = (FULL_WA[q], FULL_WB[q]);
+                        o[q] = (ab[q % 3] * wa + ab[3 + q % 3] * wb + 4) >> 3;
+                    }
+                    continue;
+                }
+                for (o, &wb) in out[t0 * 3..t1 * 3].chunks_exact_mut(3).zip(&col_f[t0..t1]) {
                     let wa = 8 - wb;
-                    out.push((a0 * wa + b0 * wb + 4) >> 3);
-                    out.push((a1 * wa + b1 * wb + 4) >> 3);
-                    out.push((a2 * wa + b2 * wb + 4) >> 3);
+                    o[0] = (ab[0] * wa + ab[3] * wb + 4) >> 3;
+                    o[1] = (ab[1] * wa + ab[4] * wb + 4) >> 3;
+                    o[2] = (ab[2] * wa + ab[5] * wb + 4) >> 3;
                 }
             }
         };
+        let (oy, ox) = noise;
+        let rowlen = w * 3;
+        let (c0, c1) = (px0 * 3, px0 * 3 + npx);
         let mut cur_j: Option<usize> = None;
         for py in py0..=py1 {
             let v = (py as f64 - off) / step;
@@ -722,15 +840,26 @@ impl Renderer {
                 expand(j + 1, &mut s.row_b, &s.delta, &s.runs, &s.col_f);
                 cur_j = Some(j);
             }
-            self.background_row(noise.0, noise.1, py, &mut rgb[py * w * 3..(py + 1) * w * 3]);
-            let row = &mut rgb[(py * w + px0) * 3..(py * w + px0) * 3 + npx];
-            // a, b in 1/8 levels, weights in 1/8: the blend is in 1/64 levels.
-            s.row_t.resize(npx, 0);
-            for ((t, &a), &b) in s.row_t.iter_mut().zip(&s.row_a).zip(&s.row_b) {
-                *t = (a * wa + b * wb + 32) >> 6;
-            }
-            for (p, &t) in row.iter_mut().zip(&s.row_t) {
-                *p = (*p as i16 + t).clamp(0, 255) as u8;
+            // Background plus noise (saturating u8), then plus the blended shading change
+            // (a, b in 1/8 levels, weights in 1/8: the blend is in 1/64 levels), in one pass.
+            let dst = &mut rgb[py * rowlen..(py + 1) * rowlen];
+            let src = &self.background[py * rowlen..(py + 1) * rowlen];
+            let nstart = ((py + oy) % NOISE_ROWS) * self.noise_stride + ox;
+            let pos = &self.noise_pos[nstart..nstart + rowlen];
+            let neg = &self.noise_neg[nstart..nstart + rowlen];
+            noisy_copy(&mut dst[..c0], &src[..c0], &pos[..c0], &neg[..c0]);
+            noisy_copy(&mut dst[c1..], &src[c1..], &pos[c1..], &neg[c1..]);
+            for (((((d, &bg), &p), &n), &a), &b) in dst[c0..c1]
+                .iter_mut()
+                .zip(&src[c0..c1])
+                .zip(&pos[c0..c1])
+                .zip(&neg[c0..c1])
+                .zip(&s.row_a[..npx])
+                .zip(&s.row_b[..npx])
+            {
+                let base = bg.saturating_add(p).saturating_sub(n) as i16;
+                let t = (a * wa + b * wb + 32) >> 6;
+                *d = (base + t).clamp(0, 255) as u8;
             }
         }
         Some((py0, py1))

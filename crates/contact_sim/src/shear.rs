@@ -100,6 +100,7 @@ impl ShearGrids {
     }
 
     /// Fills the shear grids from the fine depth map. `ratio` = shear_step / grid_step.
+    #[inline(always)]
     pub fn compute(
         &mut self,
         depth: &[f32],
@@ -239,7 +240,7 @@ impl ShearGrids {
 }
 
 /// Bilinear interpolation weights on a grid: (i0, fx, j0, fy).
-#[inline]
+#[inline(always)]
 pub fn bilinear_weights(grid: &PadGrid, x: f64, y: f64) -> (usize, f64, usize, f64) {
     let u = ((x - grid.x0) / grid.cell).clamp(0.0, (grid.nx - 1) as f64);
     let v = ((y - grid.y0) / grid.cell).clamp(0.0, (grid.ny - 1) as f64);
@@ -249,7 +250,7 @@ pub fn bilinear_weights(grid: &PadGrid, x: f64, y: f64) -> (usize, f64, usize, f
     (i0, u - i0 as f64, j0, v - j0 as f64)
 }
 
-#[inline]
+#[inline(always)]
 pub fn bilinear_f32(values: &[f32], grid: &PadGrid, x: f64, y: f64) -> f64 {
     let (i, fx, j, fy) = bilinear_weights(grid, x, y);
     let n = grid.nx;
@@ -258,7 +259,7 @@ pub fn bilinear_f32(values: &[f32], grid: &PadGrid, x: f64, y: f64) -> f64 {
         + (v(i, j + 1) * (1.0 - fx) + v(i + 1, j + 1) * fx) * fy
 }
 
-#[inline]
+#[inline(always)]
 pub fn bilinear_vec(values: &[[f64; 2]], grid: &PadGrid, x: f64, y: f64) -> [f64; 2] {
     let (i, fx, j, fy) = bilinear_weights(grid, x, y);
     let n = grid.nx;

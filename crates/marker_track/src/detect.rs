@@ -204,10 +204,22 @@ impl Background {
             .map(|(a, b)| a * (1.0 - gy) + b * gy)
             .collect();
         coarse.push(coarse[n - 1]);
-        for ((o, &i), &g) in out.iter_mut().zip(&self.xi).zip(&self.xg) {
+        // Columns come in runs with the same left block centre (the table is monotone): one
+        // pair of coarse values per run, then a lerp that vectorises.
+        let w = out.len().min(self.xi.len());
+        let mut x = 0;
+        while x < w {
+            let i = self.xi[x];
+            let mut e = x + 1;
+            while e < w && self.xi[e] == i {
+                e += 1;
+            }
             let a = coarse[i as usize];
             let b = coarse[i as usize + 1];
-            *o = a + (b - a) * g;
+            for (o, &g) in out[x..e].iter_mut().zip(&self.xg[x..e]) {
+                *o = a + (b - a) * g;
+            }
+            x = e;
         }
     }
 }
@@ -315,6 +327,16 @@ pub fn components_image(
         let start = runs.len();
         let mut x = 0;
         while x < w {
+            // Most pixels are background: skip 16 at a time where none is dark.
+            if x + 16 <= w
+                && inten[x..x + 16]
+                    .iter()
+                    .zip(&thr[x..x + 16])
+                    .fold(true, |a, (&i, &t)| a & (i >= t))
+            {
+                x += 16;
+                continue;
+            }
             if inten[x] < thr[x] {
                 let x0 = x;
                 let (mut m, mut sx) = (0u64, 0u64);

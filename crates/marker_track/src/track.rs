@@ -175,15 +175,186 @@ fn accumulate(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
     s
 }
 
+/// Like [`accumulate`] (the same integer sums, bit for bit) for windows at most `L` columns
+/// wide, in fixed-width lanes that vectorise: each row's weights are added into per-column
+/// profiles of mass and mass x row offset, and the three parts are split off the profiles
+/// once at the end.
+#[inline(always)]
+fn accumulate_fixed<const L: usize>(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
+    let data = f.data();
+    let width = f.width();
+    let c = f.channels();
+    let n = w.x1 + 1 - w.x0;
+    debug_assert!(n <= L);
+    let mut cm = [0u32; L];
+    let mut cy = [0u32; L];
+    let mut v = [0u16; L];
+    for (dy, y) in (w.y0..=w.y1).enumerate() {
+        let start = (y * width + w.x0) * c;
+        if c == 3 {
+            let r = &data[start..start + 3 * n];
+            for (o, p) in v.iter_mut().zip(r.chunks_exact(3)) {
+                *o = p[0] as u16 + p[1] as u16 + p[2] as u16;
+            }
+        } else {
+            for (o, &p) in v.iter_mut().zip(&data[start..start + n]) {
+                *o = 3 * p as u16;
+            }
+        }
+        let acc0 = w.t00 + w.gy * dy as i32 + 128;
+        let dyu = dy as u32;
+        for i in 0..L {
+            let t = ((acc0 + w.gx * i as i32) >> 8).clamp(0, 765) as u16;
+            // Lanes beyond the window's last column count nothing.
+            let wt = if i < n { t.saturating_sub(v[i]) } else { 0 } as u32;
+            cm[i] += wt;
+            cy[i] += wt * dyu;
+        }
+    }
+    split_profiles(&cm[..n], &cy[..n], split)
+}
+
+/// The three parts (left of `split`, at it, right of it) of column profiles of mass `cm` and
+/// mass x row offset `cy`.
+#[inline(always)]
+fn split_profiles(cm: &[u32], cy: &[u32], split: usize) -> Sums {
+    let mut s = Sums::default();
+    for (i, (&m, &y)) in cm.iter().zip(cy).enumerate() {
+        let k = if i < split {
+            0
+        } else if i == split {
+            1
+        } else {
+            2
+        };
+        s.m[k] += m as u64;
+        s.sx[k] += m as u64 * i as u64;
+        s.sy[k] += y as u64;
+    }
+    s
+}
+
+/// [`accumulate_fixed`] for RGB windows at most 32 columns wide, with AVX2: 8 pixels at a
+/// time, their channels summed by a byte shuffle and two multiply-adds. `None` where the
+/// loads would run past the end of the frame (the caller then takes the portable path).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_rgb_avx2(f: &Frame, w: &WindowSpec, split: usize) -> Option<Sums> {
+    let n = w.x1 + 1 - w.x0;
+    if f.channels() != 3 {
+        return None;
+    }
+    // SAFETY: the caller guarantees AVX2.
+    unsafe {
+        match n.div_ceil(8) {
+            1 => rgb_groups_avx2::<1>(f, w, split),
+            2 => rgb_groups_avx2::<2>(f, w, split),
+            3 => rgb_groups_avx2::<3>(f, w, split),
+            4 => rgb_groups_avx2::<4>(f, w, split),
+            _ => None,
+        }
+    }
+}
+
+/// [`accumulate_rgb_avx2`] for windows of `8 * (G - 1) + 1 ..= 8 * G` columns.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rgb_groups_avx2<const G: usize>(f: &Frame, w: &WindowSpec, split: usize) -> Option<Sums> {
+    use std::arch::x86_64::*;
+    let data = f.data();
+    let width = f.width();
+    let n = w.x1 + 1 - w.x0;
+    let groups = G;
+    // The last load of a row reads bytes [24 g - 12, 24 g + 4) past the row's start.
+    let last = (w.y1 * width + w.x0) * 3 + 24 * groups + 4;
+    if last > data.len() {
+        return None;
+    }
+    let shuf = _mm256_setr_epi8(
+        0, 1, 2, -128, 3, 4, 5, -128, 6, 7, 8, -128, 9, 10, 11, -128, 0, 1, 2, -128, 3, 4, 5, -128,
+        6, 7, 8, -128, 9, 10, 11, -128,
+    );
+    let ones8 = _mm256_set1_epi8(1);
+    let ones16 = _mm256_set1_epi16(1);
+    let zero = _mm256_setzero_si256();
+    let top = _mm256_set1_epi32(765);
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let nn = _mm256_set1_epi32(n as i32);
+    let gx = _mm256_set1_epi32(w.gx);
+    let mut cm = [zero; G];
+    let mut cy = [zero; G];
+    let mut idx = [zero; G];
+    let mut ramp = [zero; G];
+    let mut keep = [zero; G];
+    for g in 0..groups {
+        idx[g] = _mm256_add_epi32(lane, _mm256_set1_epi32(8 * g as i32));
+        ramp[g] = _mm256_mullo_epi32(gx, idx[g]);
+        keep[g] = _mm256_cmpgt_epi32(nn, idx[g]);
+    }
+    let base = data.as_ptr();
+    for (dy, y) in (w.y0..=w.y1).enumerate() {
+        let row = base.add((y * width + w.x0) * 3);
+        let acc0 = _mm256_set1_epi32(w.t00 + w.gy * dy as i32 + 128);
+        let dyv = _mm256_set1_epi32(dy as i32);
+        for g in 0..groups {
+            let p = row.add(24 * g);
+            // SAFETY: both 16-byte loads end at or before `last` (checked above).
+            let raw = _mm256_loadu2_m128i(p.add(12) as *const __m128i, p as *const __m128i);
+            let b = _mm256_shuffle_epi8(raw, shuf);
+            let v = _mm256_madd_epi16(_mm256_maddubs_epi16(b, ones8), ones16);
+            let t = _mm256_min_epi32(
+                _mm256_max_epi32(_mm256_srai_epi32(_mm256_add_epi32(acc0, ramp[g]), 8), zero),
+                top,
+            );
+            let wt = _mm256_and_si256(_mm256_max_epi32(_mm256_sub_epi32(t, v), zero), keep[g]);
+            cm[g] = _mm256_add_epi32(cm[g], wt);
+            cy[g] = _mm256_add_epi32(cy[g], _mm256_mullo_epi32(wt, dyv));
+        }
+    }
+    let mut m = [0u32; 32];
+    let mut yy = [0u32; 32];
+    for g in 0..groups {
+        _mm256_storeu_si256(m.as_mut_ptr().add(8 * g) as *mut __m256i, cm[g]);
+        _mm256_storeu_si256(yy.as_mut_ptr().add(8 * g) as *mut __m256i, cy[g]);
+    }
+    Some(split_profiles(&m[..n], &yy[..n], split))
+}
+
+/// The accumulator for the window's width: fixed lanes up to 64 columns, else the general one.
+#[inline(always)]
+fn accumulate_any(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
+    let n = w.x1 + 1 - w.x0;
+    if n <= 16 {
+        accumulate_fixed::<16>(f, w, split)
+    } else if n <= 32 {
+        accumulate_fixed::<32>(f, w, split)
+    } else if n <= 64 {
+        accumulate_fixed::<64>(f, w, split)
+    } else {
+        accumulate(f, w, split)
+    }
+}
+
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn accumulate_avx2(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
-    accumulate(f, w, split)
+    // SAFETY: the caller guarantees AVX2.
+    if let Some(s) = unsafe { accumulate_rgb_avx2(f, w, split) } {
+        return s;
+    }
+    accumulate_any(f, w, split)
 }
 
-/// [`accumulate`], compiled for AVX2 where the CPU has it (checked once, then cached by std).
+/// [`accumulate_any`], with the AVX2 paths where the CPU has them (checked once, then cached
+/// by std).
 #[inline]
 fn accumulate_dispatch(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
     #[cfg(target_arch = "x86_64")]
@@ -193,7 +364,7 @@ fn accumulate_dispatch(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
             return unsafe { accumulate_avx2(f, w, split) };
         }
     }
-    accumulate(f, w, split)
+    accumulate_any(f, w, split)
 }
 
 /// How many markers ahead the tracker prefetches window rows.
@@ -881,4 +1052,58 @@ struct FrameOut<'a> {
     rotation_deg: &'a mut f32,
     mean_shift: &'a mut [f32],
     divergence: &'a mut f32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fast accumulators (fixed lanes, AVX2) give the general one's sums exactly, for
+    /// windows of every width, clipped at every edge, in RGB and grayscale frames.
+    #[test]
+    fn fast_accumulators_match_the_general_one() {
+        let (w, h) = (97usize, 61usize);
+        let mut state = 12345u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for c in [1usize, 3] {
+            let data: Vec<u8> = (0..w * h * c).map(|_| next() as u8).collect();
+            let f = Frame::new(&data, w, h, c).unwrap();
+            for _ in 0..3000 {
+                let hx = 1 + (next() % 40) as i32;
+                let hy = 1 + (next() % 12) as i32;
+                let ix = (next() % w as u32) as i32;
+                let iy = (next() % h as u32) as i32;
+                let x0 = (ix - hx).max(0) as usize;
+                let x1 = (ix + hx).min(w as i32 - 1) as usize;
+                let y0 = (iy - hy).max(0) as usize;
+                let y1 = (iy + hy).min(h as i32 - 1) as usize;
+                let spec = WindowSpec {
+                    x0,
+                    x1,
+                    y0,
+                    y1,
+                    t00: (next() % 200_000) as i32 - 20_000,
+                    gx: (next() % 2001) as i32 - 1000,
+                    gy: (next() % 2001) as i32 - 1000,
+                };
+                let split = (ix as usize - x0).min(x1 - x0);
+                let a = accumulate(&f, &spec, split);
+                for b in [
+                    accumulate_any(&f, &spec, split),
+                    accumulate_dispatch(&f, &spec, split),
+                ] {
+                    assert_eq!(
+                        (a.m, a.sx, a.sy),
+                        (b.m, b.sx, b.sy),
+                        "c {c} window {hx}x{hy}"
+                    );
+                }
+            }
+        }
+    }
 }
