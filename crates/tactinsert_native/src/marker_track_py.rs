@@ -55,7 +55,11 @@ fn image_dims(name: &str, shape: &[usize], lead: usize) -> PyResult<(usize, usiz
     let (h, w, c) = match img.len() {
         2 => (img[0], img[1], 1),
         3 => (img[0], img[1], img[2]),
-        _ => unreachable!("ndim checked before"),
+        n => {
+            return Err(PyValueError::new_err(format!(
+                "{name}: expected 2 or 3 image dimensions after {lead} leading ones, got {n}"
+            )))
+        }
     };
     if c != 3 && c != 1 {
         return Err(PyValueError::new_err(format!(
