@@ -213,6 +213,7 @@ def test_quick_preset_is_the_demo_job():
     q = ReproduceConfig.quick_preset()
     assert q.quick and q.bootstrap and q.policies == ("rl_star",)
     assert q.train_configs["rl_star"].endswith("_quick")
+    assert q.budgets == {"rl_star": 1000}
     assert set(q.objects) == set(paper.TRAINING_OBJECTS)
 
 

@@ -46,6 +46,9 @@ STATE_VERSION = 1
 # the 2-core development machine (see docs/results.md for the measured wall time).
 QUICK_POLICIES: tuple[str, ...] = ("rl_star",)
 QUICK_TRIALS: int = 25  # per object
+# RL attempts of the quick RL*: at the trainer's own quick budget (300) RL* does not yet beat its
+# bootstrap; at 1000 it does (docs/results.md), and the demo still fits in 15 minutes.
+QUICK_RL_STAR_BUDGET: int = 1000
 QUICK_OBJECTS: tuple[str, ...] = paper.TRAINING_OBJECTS
 BOOTSTRAP = "bootstrap"  # the row of the untrained bootstrap (SL-initialised actor, before RL)
 
@@ -76,6 +79,7 @@ class ReproduceConfig:
             trials=QUICK_TRIALS,
             objects=QUICK_OBJECTS,
             train_configs={"rl_star": "rl_star_quick"},
+            budgets={"rl_star": QUICK_RL_STAR_BUDGET},
             scripted=("oracle",),
             bootstrap=True,
         )
