@@ -436,33 +436,30 @@ impl PyRenderer {
         let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
         let st = st_rw.as_slice_mut().map_err(validate::value_error)?;
         let n = f * p;
-        let mut dd: Vec<Option<&mut [f32]>> = match d_rw.as_mut() {
-            Some(a) => a
-                .as_slice_mut()
-                .map_err(validate::value_error)?
-                .chunks_mut(gh * gw)
-                .map(Some)
-                .collect(),
-            None => (0..n).map(|_| None).collect(),
-        };
-        let mut mm: Vec<Option<&mut [u8]>> = match m_rw.as_mut() {
-            Some(a) => a
-                .as_slice_mut()
-                .map_err(validate::value_error)?
-                .chunks_mut(gh * gw)
-                .map(Some)
-                .collect(),
-            None => (0..n).map(|_| None).collect(),
-        };
-        let mut ss: Vec<Option<&mut [f32]>> = match s_rw.as_mut() {
-            Some(a) => a
-                .as_slice_mut()
-                .map_err(validate::value_error)?
-                .chunks_mut(sh * sw * 2)
-                .map(Some)
-                .collect(),
-            None => (0..n).map(|_| None).collect(),
-        };
+        let mut dd = optional_chunks(
+            d_rw.as_mut()
+                .map(|a| a.as_slice_mut())
+                .transpose()
+                .map_err(validate::value_error)?,
+            gh * gw,
+            n,
+        );
+        let mut mm = optional_chunks(
+            m_rw.as_mut()
+                .map(|a| a.as_slice_mut())
+                .transpose()
+                .map_err(validate::value_error)?,
+            gh * gw,
+            n,
+        );
+        let mut ss = optional_chunks(
+            s_rw.as_mut()
+                .map(|a| a.as_slice_mut())
+                .transpose()
+                .map_err(validate::value_error)?,
+            sh * sw * 2,
+            n,
+        );
         if n == 0 {
             return Ok(());
         }
@@ -505,4 +502,12 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(object_footprint, m)?)?;
     m.add_function(wrap_pyfunction!(object_mesh, m)?)?;
     Ok(())
+}
+
+/// One chunk per frame of an optional output array, or `n` Nones where it was not requested.
+fn optional_chunks<T>(out: Option<&mut [T]>, chunk: usize, n: usize) -> Vec<Option<&mut [T]>> {
+    match out {
+        Some(s) => s.chunks_mut(chunk).map(Some).collect(),
+        None => (0..n).map(|_| None).collect(),
+    }
 }
