@@ -373,8 +373,8 @@ def test_paper_table_matches_the_tex_and_objects_module():
     assert paper.NOVEL_OBJECTS == tuple(objects.NOVEL_OBJECTS)
 
 
-def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
-    """Through the agents' real checkpoint format and load_policy (a small random actor)."""
+def _write_tiny_flow_checkpoint(path):
+    """A small random flow actor (seed 0) in the agents' real checkpoint format."""
     torch = pytest.importorskip("torch")
     agents = pytest.importorskip("tactinsert.agents")
     from tactinsert.agents.networks import ActorSpec, build_actor
@@ -388,10 +388,14 @@ def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
         lstm_layers=1,
         mlp_hidden=(16, 16),
     )
-    actor = build_actor(spec)
+    torch.save(agents.policy_payload(build_actor(spec), spec, obs_mode="flow"), path)
+
+
+def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
+    """Through the agents' real checkpoint format and load_policy (a small random actor)."""
     run = tmp_path / "run"
     run.mkdir()
-    torch.save(agents.policy_payload(actor, spec, obs_mode="flow"), run / "policy.pt")
+    _write_tiny_flow_checkpoint(run / "policy.pt")
     cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=5, seed=11)
     tables = []
     for k in range(2):
@@ -434,29 +438,14 @@ def test_paired_comparison_pairs_crn_trials_and_rejects_mismatched_ones():
 def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path):
     """Against the real simulator (a few attempts): a checkpoint evaluated twice with one seed
     gives identical trials, and the oracle (true error, gripper frame) inserts every trial."""
-    torch = pytest.importorskip("torch")
-    agents = pytest.importorskip("tactinsert.agents")
     pytest.importorskip("tactinsert.env")
-    from tactinsert.agents.networks import ActorSpec, build_actor
-
     # Larger errors than the protocol's, so that the trials need moves (seed 0: 6, 10, 1 attempts).
     cfg = ev.EvalConfig(objects=("cuboid",), trials=3, seed=0, xy_range=0.008, theta_range=0.2)
     try:
         env = ev.make_env("flow", cfg)
     except ImportError as exc:  # a part of the simulator not built here
         pytest.skip(f"simulator unavailable: {exc}")
-    torch.manual_seed(0)
-    spec = ActorSpec(
-        obs_shape=(12, 4, 24, 32),
-        conv_channels=(4, 4, 4, 4),
-        features=16,
-        lstm_hidden=16,
-        lstm_layers=1,
-        mlp_hidden=(16, 16),
-    )
-    torch.save(
-        agents.policy_payload(build_actor(spec), spec, obs_mode="flow"), tmp_path / "policy.pt"
-    )
+    _write_tiny_flow_checkpoint(tmp_path / "policy.pt")
     runs = []
     for _ in range(2):
         pol, name, _ = ev.load_any(tmp_path)
