@@ -111,6 +111,45 @@ def test_acquisition_matches_single_tracking(tracker: MarkerTracker, lattice: np
     assert obs[-1, 0].mean() == pytest.approx(1.5, abs=0.05)
 
 
+@pytest.mark.parametrize("since_first", [True, False])
+def test_stream_chunks_match_one_call(lattice: np.ndarray, since_first: bool):
+    """A sequence tracked chunk by chunk (TrackStream) gives one call's arrays exactly; the
+    right part of the pad slips, so the slip base (the first frame) matters."""
+    import dataclasses
+
+    frames = []
+    for k in range(11):
+        q = lattice + [0.6 * k, -0.3 * k]
+        q[lattice[:, 0] > 400, 0] += 0.8 * k
+        frames.append(_native.synth_frame(q, seed=k))
+    seq = np.stack(frames)
+    tr = MarkerTracker.from_reference(
+        _native.synth_frame(lattice), TrackerConfig(slip_since_first=since_first)
+    )
+    whole = tr.track(seq)
+    assert whole.slip.any()
+    for size in (1, 4, 11):
+        s = tr.stream()
+        parts = [s.track(seq[i : i + size]) for i in range(0, len(seq), size)]
+        assert s.frames_done == len(seq)
+        for f in dataclasses.fields(whole):
+            a = getattr(whole, f.name)
+            b = np.concatenate([getattr(p, f.name) for p in parts])
+            assert np.array_equal(a, b, equal_nan=True), (f.name, size)
+    with pytest.raises(ValueError, match="frames.*480x640"):
+        tr.stream().track(np.zeros((1, 240, 320, 3), np.uint8))
+
+
+def test_stream_state_belongs_to_its_tracker(tracker: MarkerTracker, lattice: np.ndarray):
+    mirrored = MarkerTracker.from_reference(_native.synth_frame(lattice)[:, ::-1].copy())
+    assert mirrored.n_markers == tracker.n_markers
+    frames = _native.synth_frame(lattice)[None]
+    with pytest.raises(ValueError, match="state.*another tracker"):
+        tracker._core.track_chunk(frames, mirrored.stream()._state)
+    with pytest.raises(TypeError):
+        tracker._core.track_chunk(frames, "not a state")
+
+
 def test_subsample_indices():
     idx = subsample_indices()
     assert idx.shape == (12,) and idx[0] == 0 and idx[-1] == 29
@@ -150,6 +189,42 @@ def test_real_reference_count_and_double_dots(real_data_dir: Path):
     # Each marker spans both dots of its pair: about twice as wide as tall.
     hx, hy = m.half_size
     assert hx > 1.4 * hy, m.half_size
+
+
+@pytest.mark.parametrize("name", ["sensor1.png", "sensor2.png", "rectified.png"])
+def test_real_gelslim2_grid_follows_the_perspective(real_data_dir: Path, name: str):
+    """GelSlim 2.0 frames: a dense grid seen in perspective (spacing and directions change
+    across the view), plus blobs off the gel. At least 90 % of the markers get a grid cell,
+    each cell once, and grid neighbours are lattice neighbours: (r, c + 1) one step to the
+    right of (r, c), (r + 1, c) one step below it."""
+    m = MarkerTracker.from_reference(_rgb(real_data_dir / "gelslim2" / name)).reference
+    placed = m.row >= 0
+    assert placed.mean() >= 0.9, placed.mean()
+    cell = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(m.row, m.col, strict=True))}
+    assert len({k for k in cell if k[0] >= 0}) == placed.sum()  # no cell twice
+    p = m.positions
+    right: dict[tuple[int, int], float] = {}  # step from (r, c) to (r, c + 1)
+    down: dict[tuple[int, int], float] = {}  # step from (r, c) to (r + 1, c)
+    for (r, c), i in cell.items():
+        if r < 0:
+            continue
+        if (r, c + 1) in cell:
+            v = p[cell[r, c + 1]] - p[i]
+            assert v[0] > 0 and abs(v[1]) < 0.5 * v[0], (r, c, v)
+            right[r, c] = float(v[0])
+        if (r + 1, c) in cell:
+            v = p[cell[r + 1, c]] - p[i]
+            assert v[1] > 0 and abs(v[0]) < 0.6 * v[1], (r, c, v)
+            down[r, c] = float(v[1])
+    assert len(right) + len(down) > 1.5 * placed.sum()
+    # No step skips a marker: along a grid line the spacing changes slowly (perspective), so
+    # consecutive steps differ by less than 1.5 times (a skipped marker gives 2). Spurious
+    # blobs in the shadowed band at the gel's edge break a few pairs: at most 2 %.
+    ratios = [right[r, c + 1] / x for (r, c), x in right.items() if (r, c + 1) in right]
+    ratios += [down[r + 1, c] / y for (r, c), y in down.items() if (r + 1, c) in down]
+    ratios = np.array(ratios)
+    bad = (ratios <= 1 / 1.5) | (ratios >= 1.5)
+    assert len(ratios) > placed.sum() and bad.mean() <= 0.02, (bad.sum(), len(ratios))
 
 
 # Ball centres in the samples, by eye (x, y pixels).

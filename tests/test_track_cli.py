@@ -88,3 +88,101 @@ def test_track_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     cv2.imwrite(str(blank / "a.png"), np.full((120, 160, 3), 200, np.uint8))
     assert main(["track", str(blank), "--out", str(tmp_path / "o")]) == 1
     assert "no markers" in capsys.readouterr().err
+
+
+def _synthetic_folder(folder: Path, n: int) -> list[np.ndarray]:
+    """``n`` lossless PNG frames of a synthetic pad pressed and dragged (part of it slipping),
+    frame 0 at rest; returns the RGB frames."""
+    import cv2
+
+    from tactinsert import _native
+
+    p0 = np.asarray(_native.synth_lattice())
+    folder.mkdir()
+    frames = []
+    for k in range(n):
+        t = k / (n - 1)
+        q = p0.copy()
+        q[:, 0] += np.where(p0[:, 0] > 420, 9.0, 2.5) * t  # the right part slips
+        q[:, 1] -= 1.5 * t
+        rgb = _native.synth_frame(q, seed=70 + k)
+        cv2.imwrite(str(folder / f"f{k:03d}.png"), rgb[:, :, ::-1])
+        frames.append(rgb)
+    return frames
+
+
+def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch):
+    from tactinsert import tracking
+    from tactinsert.commands import track as track_cmd
+
+    n, chunk = 23, 5
+    frames = _synthetic_folder(tmp_path / "long", n)
+    # Spy: chunk sizes tracked, and how many images had been read when each chunk was
+    # tracked (streaming: at most the reference and one chunk ahead of the results).
+    reads = {"n": 0}
+    seen: list[tuple[int, int]] = []
+    read_image = track_cmd._read_image
+
+    def counting_read(path):
+        reads["n"] += 1
+        return read_image(path)
+
+    track_chunk = tracking.TrackStream.track
+
+    def spy(self, fr):
+        seen.append((len(fr), reads["n"]))
+        return track_chunk(self, fr)
+
+    monkeypatch.setattr(track_cmd, "_read_image", counting_read)
+    monkeypatch.setattr(tracking.TrackStream, "track", spy)
+    out = tmp_path / "out"
+    args = ["track", str(tmp_path / "long"), "--out", str(out), "--chunk", str(chunk)]
+    assert main([*args, "--no-progress"]) == 0
+    assert [s for s, _ in seen] == [5, 5, 5, 5, 3]
+    for i, (_, r) in enumerate(seen):
+        assert r <= 1 + (i + 1) * chunk  # the reference, then chunk by chunk
+    # One-shot tracking of all frames gives the same rows, value for value.
+    tracker = tracking.MarkerTracker.from_reference(frames[0])
+    whole = tracker.track(np.stack(frames))
+    assert whole.slip.any() and not whole.slip[0]  # the drag makes slip
+    expect_markers = [list(map(str, r)) for r in track_cmd.marker_rows(tracker.reference, whole)]
+    expect_slip = [list(map(str, r)) for r in track_cmd.slip_rows(whole)]
+    markers = _rows(out / "markers.csv")
+    slip = _rows(out / "slip.csv")
+    assert markers[0] == list(track_cmd.MARKERS_HEADER)
+    assert markers[1:] == expect_markers
+    assert slip[1:] == expect_slip
+    assert len(slip) == n + 1 and slip[-1][0] == str(n - 1)
+    names = sorted(p.name for p in (out / "annotated").iterdir())
+    assert names == [f"frame_{k:05d}.png" for k in range(n)]
+    assert (out / "displacement.png").stat().st_size > 1000
+
+
+def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
+    """A video tracked one frame at a time (``--chunk 1``, reference = the last frame, counted
+    from the end) gives the rows of one-shot tracking of its decoded frames."""
+    import cv2
+
+    from tactinsert.commands import track as track_cmd
+    from tactinsert.tracking import MarkerTracker
+
+    frames = _synthetic_folder(tmp_path / "src", 6)
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
+    if not writer.isOpened():
+        pytest.skip("OpenCV cannot write MJPG video here")
+    for f in frames:
+        writer.write(np.ascontiguousarray(f[:, :, ::-1]))
+    writer.release()
+    source = track_cmd.FrameSource(video)
+    decoded = list(source)
+    assert len(decoded) == 6 and source.total in (None, 6)
+    out = tmp_path / "out"
+    args = ["track", str(video), "--out", str(out), "--reference", "-1", "--chunk", "1"]
+    assert main([*args, "--no-images", "--no-progress"]) == 0
+    tracker = MarkerTracker.from_reference(decoded[-1])
+    whole = tracker.track(np.stack(decoded))
+    markers = _rows(out / "markers.csv")[1:]
+    assert markers == [list(map(str, r)) for r in track_cmd.marker_rows(tracker.reference, whole)]
+    assert _rows(out / "slip.csv")[1:] == [list(map(str, r)) for r in track_cmd.slip_rows(whole)]
+    assert main([*args[:-2], "--chunk", "0"]) == 1

@@ -52,6 +52,16 @@ class MarkerTrackerCore:
     def track(self, frames: _np.ndarray) -> dict[str, _np.ndarray]:
         """Tracks (F, H, W, 3) or (F, H, W) uint8; keys: positions, tracked, displacement,
         flow, contact, slip, deviating, residual, stick, rotation_deg, mean_shift, divergence."""
+    def track_chunk(self, frames: _np.ndarray, state: TrackStateCore) -> dict[str, _np.ndarray]:
+        """Tracks the next frames of the sequence ``state`` follows and advances it (the keys
+        of ``track``); the chunks of a sequence give one ``track`` call's results exactly."""
+
+class TrackStateCore:
+    """Where a sequence tracked chunk by chunk stands (last positions, motion, slip base)."""
+
+    def __init__(self, tracker: MarkerTrackerCore) -> None: ...
+    @property
+    def frames_done(self) -> int: ...
 
 def track_acquisition(
     frames: _np.ndarray, trackers: list[MarkerTrackerCore]

@@ -169,6 +169,31 @@ class MarkerTracker:
         frames = _frames_array(frames, "frames", (3, 4))
         return TrackResult._from_native(self._core.track(frames))
 
+    def stream(self) -> TrackStream:
+        """A sequence to track chunk by chunk (a long recording in bounded memory)."""
+        return TrackStream(self)
+
+
+class TrackStream:
+    """One sequence tracked chunk by chunk: each ``track(frames)`` call continues from the
+    last frame of the previous one, and slip is judged since the sequence's first frame, so
+    that the chunks together give exactly the results of one ``MarkerTracker.track`` call over
+    all the frames (bit for bit)."""
+
+    def __init__(self, tracker: MarkerTracker) -> None:
+        self.tracker = tracker
+        self._state = _native.TrackStateCore(tracker._core)
+
+    @property
+    def frames_done(self) -> int:
+        """Frames tracked so far."""
+        return int(self._state.frames_done)
+
+    def track(self, frames: np.ndarray) -> TrackResult:
+        """Tracks the next frames (F, H, W, 3) or (F, H, W) uint8 of the sequence."""
+        frames = _frames_array(frames, "frames", (3, 4))
+        return TrackResult._from_native(self.tracker._core.track_chunk(frames, self._state))
+
 
 def track_acquisition(frames: np.ndarray, trackers: Sequence[MarkerTracker]) -> list[TrackResult]:
     """Tracks a whole acquisition (F, S, H, W, 3) uint8 with one tracker per sensor, in

@@ -17,6 +17,75 @@ pub struct Background {
     /// Per image column: the block centre at its left and the interpolation weight.
     xi: Vec<u32>,
     xg: Vec<f32>,
+    /// Runs of columns with the same left block centre: (first column, end, block index).
+    runs: Vec<(u32, u32, u32)>,
+}
+
+/// Runs of equal values of the (monotone) column table `xi`.
+fn x_runs(xi: &[u32]) -> Vec<(u32, u32, u32)> {
+    let mut runs = Vec::new();
+    let mut x = 0;
+    while x < xi.len() {
+        let mut e = x + 1;
+        while e < xi.len() && xi[e] == xi[x] {
+            e += 1;
+        }
+        runs.push((x as u32, e as u32, xi[x]));
+        x = e;
+    }
+    runs
+}
+
+/// 3x3 filter of an `nbx x nby` grid of block values (clipped at the edges), each
+/// neighbourhood read row by row, left to right: the maximum (from 0), or with `MEAN` the mean
+/// (the sum from -0 as `Iterator::sum` gives, the same as from +0 for these non-negative
+/// values).
+fn block_filter<const MEAN: bool>(src: &[f32], nbx: usize, nby: usize) -> Vec<f32> {
+    let mut out = vec![0f32; nbx * nby];
+    for by in 0..nby {
+        let (y0, y1) = (by.saturating_sub(1), (by + 1).min(nby - 1) + 1);
+        for bx in 0..nbx {
+            let (x0, x1) = (bx.saturating_sub(1), (bx + 1).min(nbx - 1) + 1);
+            let mut acc = if MEAN { -0.0f32 } else { 0.0f32 };
+            for yy in y0..y1 {
+                for &v in &src[yy * nbx + x0..yy * nbx + x1] {
+                    if MEAN {
+                        acc += v;
+                    } else {
+                        acc = acc.max(v);
+                    }
+                }
+            }
+            out[by * nbx + bx] = if MEAN {
+                acc / ((y1 - y0) * (x1 - x0)) as f32
+            } else {
+                acc
+            };
+        }
+    }
+    out
+}
+
+/// `acc[x] += row[x]`, with AVX2 where the CPU has it.
+fn add_row(acc: &mut [u32], row: &[u16]) {
+    #[inline(always)]
+    fn plain(acc: &mut [u32], row: &[u16]) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v as u32;
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(acc: &mut [u32], row: &[u16]) {
+            plain(acc, row)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { avx2(acc, row) };
+        }
+    }
+    plain(acc, row)
 }
 
 fn x_table(w: usize, block: usize, nbx: usize) -> (Vec<u32>, Vec<f32>) {
@@ -48,14 +117,20 @@ impl Background {
         let nby = h.div_ceil(block);
         let mut sums = vec![0u64; nbx * nby];
         let mut counts = vec![0u32; nbx * nby];
-        for y in 0..h {
-            let row = &img[y * w..(y + 1) * w];
-            let by = y / block;
+        // Column sums over each band of `block` rows, then block sums of the columns: the
+        // same integer sums as row by row, in a loop that vectorises.
+        let mut colsum = vec![0u32; w];
+        for by in 0..nby {
+            let (y0, y1) = (by * block, ((by + 1) * block).min(h));
+            colsum.fill(0);
+            for y in y0..y1 {
+                add_row(&mut colsum, &img[y * w..(y + 1) * w]);
+            }
             let srow = &mut sums[by * nbx..(by + 1) * nbx];
             let crow = &mut counts[by * nbx..(by + 1) * nbx];
-            for (bx, chunk) in row.chunks(block).enumerate() {
-                srow[bx] += chunk.iter().map(|&v| v as u32).sum::<u32>() as u64;
-                crow[bx] += chunk.len() as u32;
+            for (bx, chunk) in colsum.chunks(block).enumerate() {
+                srow[bx] = chunk.iter().map(|&v| v as u64).sum::<u64>();
+                crow[bx] = (chunk.len() * (y1 - y0)) as u32;
             }
         }
         let means: Vec<f32> = sums
@@ -63,30 +138,15 @@ impl Background {
             .zip(&counts)
             .map(|(&s, &c)| s as f32 / c.max(1) as f32)
             .collect();
-        let filt = |src: &[f32], op: fn(&[f32]) -> f32| -> Vec<f32> {
-            let mut out = vec![0f32; nbx * nby];
-            let mut nb = Vec::with_capacity(9);
-            for by in 0..nby {
-                for bx in 0..nbx {
-                    nb.clear();
-                    for yy in by.saturating_sub(1)..=(by + 1).min(nby - 1) {
-                        for xx in bx.saturating_sub(1)..=(bx + 1).min(nbx - 1) {
-                            nb.push(src[yy * nbx + xx]);
-                        }
-                    }
-                    out[by * nbx + bx] = op(&nb);
-                }
-            }
-            out
-        };
-        let maxed = filt(&means, |v| v.iter().cloned().fold(0.0, f32::max));
-        let values = filt(&maxed, |v| v.iter().sum::<f32>() / v.len() as f32);
+        let maxed = block_filter::<false>(&means, nbx, nby);
+        let values = block_filter::<true>(&maxed, nbx, nby);
         let (xi, xg) = x_table(w, block, nbx);
         Background {
             block,
             nbx,
             nby,
             values,
+            runs: x_runs(&xi),
             xi,
             xg,
         }
@@ -162,6 +222,7 @@ impl Background {
             values,
             xi: self.xi.clone(),
             xg: self.xg.clone(),
+            runs: self.runs.clone(),
         }
     }
 
@@ -192,34 +253,112 @@ impl Background {
         (g - i0 as f32, i0, i1)
     }
 
-    /// Writes the background of row `y` into `out` (length = frame width).
-    fn row(&self, y: usize, out: &mut [f32]) {
+    /// The block values of row `y`, interpolated between block rows, into `coarse` (one
+    /// value per block column and a copy of the last).
+    #[inline(always)]
+    fn coarse_row(&self, y: usize, coarse: &mut Vec<f32>) {
         let (gy, j0, j1) = self.axis(y as f32, self.nby);
         let n = self.nbx;
         let r0 = &self.values[j0 * n..(j0 + 1) * n];
         let r1 = &self.values[j1 * n..(j1 + 1) * n];
-        let mut coarse: Vec<f32> = r0
-            .iter()
-            .zip(r1)
-            .map(|(a, b)| a * (1.0 - gy) + b * gy)
-            .collect();
+        coarse.clear();
+        coarse.extend(r0.iter().zip(r1).map(|(a, b)| a * (1.0 - gy) + b * gy));
         coarse.push(coarse[n - 1]);
+    }
+
+    /// Writes the background of row `y` into `out` (length = frame width).
+    fn row(&self, y: usize, out: &mut [f32]) {
+        let mut coarse = Vec::with_capacity(self.nbx + 1);
+        self.coarse_row(y, &mut coarse);
         // Columns come in runs with the same left block centre (the table is monotone): one
         // pair of coarse values per run, then a lerp that vectorises.
         let w = out.len().min(self.xi.len());
-        let mut x = 0;
-        while x < w {
-            let i = self.xi[x];
-            let mut e = x + 1;
-            while e < w && self.xi[e] == i {
-                e += 1;
+        for &(x, e, i) in &self.runs {
+            let (x, e) = (x as usize, (e as usize).min(w));
+            if x >= e {
+                break;
             }
             let a = coarse[i as usize];
             let b = coarse[i as usize + 1];
             for (o, &g) in out[x..e].iter_mut().zip(&self.xg[x..e]) {
                 *o = a + (b - a) * g;
             }
-            x = e;
+        }
+    }
+
+    /// The ink threshold of row `y`, `(keep * background + 0.5) as u16` per column, into
+    /// `thr` (length = frame width): [`Background::row`] and the scaling in one pass.
+    #[inline(always)]
+    fn threshold_row(&self, y: usize, keep: f32, coarse: &mut Vec<f32>, thr: &mut [u16]) {
+        self.coarse_row(y, coarse);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                unsafe { self.threshold_row_avx2(keep, coarse, thr) };
+                return;
+            }
+        }
+        self.threshold_row_plain(keep, coarse, thr)
+    }
+
+    /// [`Background::threshold_row`] after `coarse_row`, run by run.
+    #[inline(always)]
+    fn threshold_row_plain(&self, keep: f32, coarse: &[f32], thr: &mut [u16]) {
+        let w = thr.len().min(self.xi.len());
+        for &(x, e, i) in &self.runs {
+            let (x, e) = (x as usize, (e as usize).min(w));
+            if x >= e {
+                break;
+            }
+            let a = coarse[i as usize];
+            let b = coarse[i as usize + 1];
+            for (t, &g) in thr[x..e].iter_mut().zip(&self.xg[x..e]) {
+                *t = (keep * (a + (b - a) * g) + 0.5) as u16;
+            }
+        }
+    }
+
+    /// [`Background::threshold_row_plain`] 8 columns at a time with AVX2, bit for bit: the
+    /// block values gathered per column, the same multiplies and adds (no fused ones), and
+    /// the saturating conversion as a clamp to [0, 65535] (NaN to 0) before truncation.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn threshold_row_avx2(&self, keep: f32, coarse: &[f32], thr: &mut [u16]) {
+        use std::arch::x86_64::*;
+        let w = thr.len().min(self.xi.len()).min(self.xg.len());
+        // Every gathered index is at most nbx - 1 < coarse.len().
+        debug_assert!(self.xi.iter().all(|&i| (i as usize) + 1 < coarse.len()));
+        let kv = _mm256_set1_ps(keep);
+        let half = _mm256_set1_ps(0.5);
+        let zero = _mm256_setzero_ps();
+        let top = _mm256_set1_ps(65535.0);
+        let one = _mm256_set1_epi32(1);
+        let mut x = 0;
+        while x + 8 <= w {
+            // SAFETY: x + 8 <= w bounds the loads and the store; indices lie in `coarse`.
+            let iv = _mm256_loadu_si256(self.xi.as_ptr().add(x) as *const __m256i);
+            let a = _mm256_i32gather_ps::<4>(coarse.as_ptr(), iv);
+            let b = _mm256_i32gather_ps::<4>(coarse.as_ptr(), _mm256_add_epi32(iv, one));
+            let g = _mm256_loadu_ps(self.xg.as_ptr().add(x));
+            let bg = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), g));
+            let v = _mm256_add_ps(_mm256_mul_ps(kv, bg), half);
+            // max(v, 0) is 0 for NaN (the second operand), as `as u16` gives.
+            let v = _mm256_min_ps(_mm256_max_ps(v, zero), top);
+            let i = _mm256_cvttps_epi32(v);
+            let p = _mm256_permute4x64_epi64(_mm256_packus_epi32(i, i), 0b00_00_10_00);
+            _mm_storeu_si128(
+                thr.as_mut_ptr().add(x) as *mut __m128i,
+                _mm256_castsi256_si128(p),
+            );
+            x += 8;
+        }
+        for ((t, &i), &g) in thr[x..w].iter_mut().zip(&self.xi[x..w]).zip(&self.xg[x..w]) {
+            let (a, b) = (coarse[i as usize], coarse[i as usize + 1]);
+            *t = (keep * (a + (b - a) * g) + 0.5) as u16;
         }
     }
 }
@@ -312,7 +451,37 @@ pub fn components_image(
     bg: &Background,
     dark_threshold: f32,
 ) -> Vec<Blob> {
-    let mut bgrow = vec![0f32; w];
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(
+            img: &[u16],
+            w: usize,
+            h: usize,
+            bg: &Background,
+            dark_threshold: f32,
+        ) -> Vec<Blob> {
+            components_generic(img, w, h, bg, dark_threshold)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { avx2(img, w, h, bg, dark_threshold) };
+        }
+    }
+    components_generic(img, w, h, bg, dark_threshold)
+}
+
+/// [`components_image`], inlined into its AVX2 and portable callers (the same operations,
+/// so the same results).
+#[inline(always)]
+fn components_generic(
+    img: &[u16],
+    w: usize,
+    h: usize,
+    bg: &Background,
+    dark_threshold: f32,
+) -> Vec<Blob> {
+    let mut coarse = Vec::with_capacity(bg.nbx + 1);
     let mut thr = vec![0u16; w];
     let mut runs: Vec<Run> = Vec::new();
     let mut parent: Vec<u32> = Vec::new();
@@ -320,10 +489,7 @@ pub fn components_image(
     let keep = 1.0 - dark_threshold;
     for y in 0..h {
         let inten = &img[y * w..(y + 1) * w];
-        bg.row(y, &mut bgrow);
-        for (t, b) in thr.iter_mut().zip(&bgrow) {
-            *t = (keep * b + 0.5) as u16;
-        }
+        bg.threshold_row(y, keep, &mut coarse, &mut thr);
         let start = runs.len();
         let mut x = 0;
         while x < w {
@@ -540,4 +706,84 @@ pub fn estimate_spacing(markers: &[Blob], w: usize, h: usize) -> f32 {
         .filter_map(|i| grid.k_nearest(pts[i], 1, Some(i)).first().map(|x| x.1))
         .collect();
     median(&mut d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn noise(n: usize, seed: u64) -> Vec<u8> {
+        let mut state = seed;
+        (0..n)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 56) as u8
+            })
+            .collect()
+    }
+
+    /// The column-sum background equals block means computed pixel by pixel, and the
+    /// vectorised threshold row equals the run-by-run one, for sizes with partial blocks.
+    #[test]
+    fn background_fast_paths_match_plain_ones() {
+        for (w, h, block) in [
+            (640usize, 480usize, 8usize),
+            (97, 61, 7),
+            (16, 16, 4),
+            (33, 20, 5),
+        ] {
+            let data = noise(w * h * 3, (w * h) as u64);
+            let f = Frame::new(&data, w, h, 3).unwrap();
+            let img = intensity_image(&f);
+            let bg = Background::estimate_image(&img, w, h, block);
+            // Block means by hand, then the same 3x3 max and mean filters.
+            let (nbx, nby) = (w.div_ceil(block), h.div_ceil(block));
+            let mut means = vec![0f32; nbx * nby];
+            for by in 0..nby {
+                for bx in 0..nbx {
+                    let (mut s, mut c) = (0u64, 0u32);
+                    for y in by * block..((by + 1) * block).min(h) {
+                        for x in bx * block..((bx + 1) * block).min(w) {
+                            s += img[y * w + x] as u64;
+                            c += 1;
+                        }
+                    }
+                    means[by * nbx + bx] = s as f32 / c as f32;
+                }
+            }
+            let filt = |src: &[f32], op: fn(&[f32]) -> f32| -> Vec<f32> {
+                let mut out = vec![0f32; nbx * nby];
+                for by in 0..nby {
+                    for bx in 0..nbx {
+                        let mut nb = Vec::new();
+                        for yy in by.saturating_sub(1)..=(by + 1).min(nby - 1) {
+                            for xx in bx.saturating_sub(1)..=(bx + 1).min(nbx - 1) {
+                                nb.push(src[yy * nbx + xx]);
+                            }
+                        }
+                        out[by * nbx + bx] = op(&nb);
+                    }
+                }
+                out
+            };
+            let maxed = filt(&means, |v| v.iter().cloned().fold(0.0, f32::max));
+            let values = filt(&maxed, |v| v.iter().sum::<f32>() / v.len() as f32);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&bg.values), bits(&values), "{w}x{h} block {block}");
+            let mut coarse = Vec::new();
+            let mut fast = vec![0u16; w];
+            let mut plain = vec![0u16; w];
+            let mut row = vec![0f32; w];
+            for y in 0..h {
+                bg.threshold_row(y, 0.82, &mut coarse, &mut fast);
+                bg.threshold_row_plain(0.82, &coarse, &mut plain);
+                assert_eq!(fast, plain, "{w}x{h} row {y}");
+                bg.row(y, &mut row);
+                let from_row: Vec<u16> = row.iter().map(|b| (0.82 * b + 0.5) as u16).collect();
+                assert_eq!(fast, from_row, "{w}x{h} row {y}");
+            }
+        }
+    }
 }

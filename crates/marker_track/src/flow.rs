@@ -11,6 +11,13 @@ pub struct FlowInterp {
     pub k: usize,
     pub index: Vec<u32>,
     pub weight: Vec<f32>,
+    /// `index` and `weight` neighbour-major (`[n][cell]`), cells padded to a multiple of 8
+    /// (padding: marker 0 with weight 0), for the vectorised [`FlowInterp::resample`].
+    index_t: Vec<i32>,
+    weight_t: Vec<f32>,
+    padded: usize,
+    /// The largest marker index in `index`.
+    max_index: usize,
 }
 
 impl FlowInterp {
@@ -42,18 +49,53 @@ impl FlowInterp {
                 }
             }
         }
+        let max_index = index.iter().map(|&i| i as usize).max().unwrap_or(0);
+        let padded = (rows * cols).div_ceil(8) * 8;
+        let mut index_t = vec![0i32; k * padded];
+        let mut weight_t = vec![0f32; k * padded];
+        for cell in 0..rows * cols {
+            for n in 0..k {
+                index_t[n * padded + cell] = index[cell * k + n] as i32;
+                weight_t[n * padded + cell] = weight[cell * k + n];
+            }
+        }
         FlowInterp {
             rows,
             cols,
             k,
             index,
             weight,
+            max_index,
+            index_t,
+            weight_t,
+            padded,
         }
     }
 
     /// Writes the flow `(rows, cols, 2)` of one frame; cells whose markers are all lost take
     /// the mean shift of the tracked ones.
     pub fn resample(
+        &self,
+        disp: &[[f32; 2]],
+        tracked: &[bool],
+        fallback: [f32; 2],
+        out: &mut [f32],
+    ) {
+        let m = disp.len().min(tracked.len());
+        #[cfg(target_arch = "x86_64")]
+        {
+            if self.max_index < m && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above); every index is below m.
+                unsafe { self.resample_avx2(disp, tracked, fallback, out) };
+                return;
+            }
+        }
+        let _ = m;
+        self.resample_scalar(disp, tracked, fallback, out)
+    }
+
+    /// [`FlowInterp::resample`], one cell at a time (the reference for the vectorised one).
+    pub fn resample_scalar(
         &self,
         disp: &[[f32; 2]],
         tracked: &[bool],
@@ -78,6 +120,70 @@ impl FlowInterp {
             };
             out[2 * cell] = v[0];
             out[2 * cell + 1] = v[1];
+        }
+    }
+
+    /// [`FlowInterp::resample_scalar`] for 8 cells at a time with AVX2 gathers, bit for bit:
+    /// the same products and sums in the same order (a lost marker adds an exact +0, which
+    /// changes no sum: a sum of positive weights, or of products that start from +0, is never
+    /// -0), no fused multiply-add.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2, and every index must be below `disp.len()` and
+    /// `tracked.len()`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn resample_avx2(
+        &self,
+        disp: &[[f32; 2]],
+        tracked: &[bool],
+        fallback: [f32; 2],
+        out: &mut [f32],
+    ) {
+        use std::arch::x86_64::*;
+        let m = disp.len().min(tracked.len());
+        // Per marker: weight factor (1 tracked, 0 lost) and displacement (0 where lost).
+        let mut tw = vec![0f32; m];
+        let mut dz = vec![0f32; 2 * m];
+        for i in 0..m {
+            if tracked[i] {
+                tw[i] = 1.0;
+                dz[2 * i] = disp[i][0];
+                dz[2 * i + 1] = disp[i][1];
+            }
+        }
+        let cells = self.rows * self.cols;
+        let zero = _mm256_setzero_ps();
+        let one = _mm256_set1_epi32(1);
+        let fx = _mm256_set1_ps(fallback[0]);
+        let fy = _mm256_set1_ps(fallback[1]);
+        let mut vx = [0f32; 8];
+        let mut vy = [0f32; 8];
+        for b in (0..cells).step_by(8) {
+            let (mut sw, mut sx, mut sy) = (zero, zero, zero);
+            for n in 0..self.k {
+                let o = n * self.padded + b;
+                // SAFETY: o + 8 <= k * padded; the gathers read indices below m (caller).
+                let iv = _mm256_loadu_si256(self.index_t.as_ptr().add(o) as *const __m256i);
+                let w = _mm256_loadu_ps(self.weight_t.as_ptr().add(o));
+                let t = _mm256_i32gather_ps::<4>(tw.as_ptr(), iv);
+                let i2 = _mm256_slli_epi32(iv, 1);
+                let dx = _mm256_i32gather_ps::<4>(dz.as_ptr(), i2);
+                let dy = _mm256_i32gather_ps::<4>(dz.as_ptr(), _mm256_add_epi32(i2, one));
+                let we = _mm256_mul_ps(w, t);
+                sw = _mm256_add_ps(sw, we);
+                sx = _mm256_add_ps(sx, _mm256_mul_ps(we, dx));
+                sy = _mm256_add_ps(sy, _mm256_mul_ps(we, dy));
+            }
+            let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(sw, zero);
+            let x = _mm256_blendv_ps(fx, _mm256_div_ps(sx, sw), pos);
+            let y = _mm256_blendv_ps(fy, _mm256_div_ps(sy, sw), pos);
+            _mm256_storeu_ps(vx.as_mut_ptr(), x);
+            _mm256_storeu_ps(vy.as_mut_ptr(), y);
+            for j in 0..(cells - b).min(8) {
+                out[2 * (b + j)] = vx[j];
+                out[2 * (b + j) + 1] = vy[j];
+            }
         }
     }
 }
@@ -170,4 +276,42 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
         s.divergence = (a00 + a11) as f32;
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The vectorised resampling equals the scalar one bit for bit, for random markers,
+    /// displacements and lost markers, grids of every size (padding), and all markers lost.
+    #[test]
+    fn resample_matches_scalar() {
+        let mut state = 99u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 33) as u32) as f32 / u32::MAX as f32 * 2.0
+        };
+        for (rows, cols, k, m) in [(24, 32, 6, 300), (5, 3, 4, 17), (1, 1, 1, 1), (7, 9, 6, 40)] {
+            let pts: Vec<[f32; 2]> = (0..m).map(|_| [320.0 * next(), 240.0 * next()]).collect();
+            let fi = FlowInterp::new(&pts, 32.0, 640, 480, rows, cols, k);
+            for trial in 0..20 {
+                let disp: Vec<[f32; 2]> = (0..m)
+                    .map(|_| [10.0 * (next() - 1.0), 10.0 * (next() - 1.0)])
+                    .collect();
+                let tracked: Vec<bool> = (0..m).map(|_| trial > 0 && next() > 0.6).collect();
+                let mut a = vec![0f32; rows * cols * 2];
+                let mut b = vec![1f32; rows * cols * 2];
+                fi.resample_scalar(&disp, &tracked, [0.25, -0.5], &mut a);
+                fi.resample(&disp, &tracked, [0.25, -0.5], &mut b);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&a),
+                    bits(&b),
+                    "{rows}x{cols} k {k} m {m} trial {trial}"
+                );
+            }
+        }
+    }
 }

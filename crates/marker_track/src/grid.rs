@@ -1,9 +1,11 @@
 //! The marker lattice of a reference frame: neighbour lists and grid rows / columns.
 //!
 //! Rows and columns are found by walking the neighbour graph from the central marker: a step
-//! along a vector close to the column direction (the lattice direction nearest the x axis)
-//! adds one column, a step close to the other direction adds one row. Steps are classified
-//! locally, so gently curved grids (lens distortion) keep consistent indices.
+//! close to the local column step (along the lattice direction nearest the x axis) adds one
+//! column, a step close to the local row step adds one row. Each marker the walk reaches
+//! carries its own pair of steps, those of the marker it was reached from with the step just
+//! taken in place of the matching one, so the expected steps follow a grid whose spacing and
+//! directions change across the image (lens curvature, the perspective of a GelSlim 2.0 view).
 
 use crate::knn::PointGrid;
 
@@ -82,6 +84,32 @@ pub fn lattice_directions(
     (d1, d2)
 }
 
+/// The step from marker `i` to the neighbour closest to `spacing` along the unit direction `d`
+/// (within 25 degrees and 0.6 to 1.4 spacings), or `spacing * d` where there is none.
+fn seed_step(pts: &[[f32; 2]], nbrs: &[u32], i: usize, d: [f32; 2], spacing: f32) -> [f32; 2] {
+    let cos_tol = 25f32.to_radians().cos();
+    let mut best: Option<(f32, [f32; 2])> = None;
+    for &j in nbrs {
+        let j = j as usize;
+        let v = [pts[j][0] - pts[i][0], pts[j][1] - pts[i][1]];
+        let len = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        if len < 0.6 * spacing || len > 1.4 * spacing {
+            continue;
+        }
+        let c = (v[0] * d[0] + v[1] * d[1]) / len;
+        for (sign, cc) in [(1f32, c), (-1.0, -c)] {
+            if cc >= cos_tol {
+                let err = (len - spacing).abs();
+                if best.is_none_or(|b| err < b.0) {
+                    best = Some((err, [sign * v[0], sign * v[1]]));
+                }
+            }
+        }
+    }
+    best.map(|b| b.1)
+        .unwrap_or([spacing * d[0], spacing * d[1]])
+}
+
 /// Grid (row, column) of every marker, both starting at 0; -1 for markers the walk from the
 /// central marker does not reach.
 pub fn rows_cols(pts: &[[f32; 2]], nbrs: &[Vec<u32>], spacing: f32) -> (Vec<i32>, Vec<i32>) {
@@ -94,8 +122,15 @@ pub fn rows_cols(pts: &[[f32; 2]], nbrs: &[Vec<u32>], spacing: f32) -> (Vec<i32>
     let (ex, ey) = lattice_directions(pts, nbrs, spacing);
     let cx = pts.iter().map(|p| p[0]).sum::<f32>() / n as f32;
     let cy = pts.iter().map(|p| p[1]).sum::<f32>() / n as f32;
-    let cos_tol = 25f32.to_radians().cos();
+    // A step matches an expected step `e` when it differs from it by at most this fraction
+    // of |e| (a 20 degree turn, or 35 % in length).
+    const TOL: f32 = 0.35;
+    // Per marker reached: the expected column step and row step there.
+    let mut basis = vec![[[0f32; 2]; 2]; n];
     let mut visited = vec![false; n];
+    // Grid cells taken: a step into a taken cell (a spurious blob, or a path that miscounted
+    // where the grid breaks off) is not followed, so each (row, col) holds one marker.
+    let mut taken = std::collections::HashSet::new();
     let mut queue = std::collections::VecDeque::new();
     // Walk every connected part, the one holding the central marker first.
     let mut seeds: Vec<usize> = (0..n).collect();
@@ -118,34 +153,50 @@ pub fn rows_cols(pts: &[[f32; 2]], nbrs: &[Vec<u32>], spacing: f32) -> (Vec<i32>
         visited[seed] = true;
         row[seed] = 0;
         col[seed] = 0;
+        taken.insert((0, 0));
+        basis[seed] = [
+            seed_step(pts, &nbrs[seed], seed, ex, spacing),
+            seed_step(pts, &nbrs[seed], seed, ey, spacing),
+        ];
         queue.push_back(seed);
         while let Some(i) = queue.pop_front() {
+            let [bx, by] = basis[i];
             for &j in &nbrs[i] {
                 let j = j as usize;
                 if visited[j] {
                     continue;
                 }
                 let v = [pts[j][0] - pts[i][0], pts[j][1] - pts[i][1]];
-                let len = (v[0] * v[0] + v[1] * v[1]).sqrt();
-                if len < 0.6 * spacing || len > 1.4 * spacing {
-                    continue;
+                // The expected step it is closest to, relative to that step's length.
+                let mut best: Option<(f32, usize, f32)> = None;
+                for (axis, e) in [bx, by].into_iter().enumerate() {
+                    let len = (e[0] * e[0] + e[1] * e[1]).sqrt().max(1e-6);
+                    for sign in [1f32, -1.0] {
+                        let d = ((v[0] - sign * e[0]).powi(2) + (v[1] - sign * e[1]).powi(2))
+                            .sqrt()
+                            / len;
+                        if d <= TOL && best.is_none_or(|b| d < b.0) {
+                            best = Some((d, axis, sign));
+                        }
+                    }
                 }
-                let cx_ = (v[0] * ex[0] + v[1] * ex[1]) / len;
-                let cy_ = (v[0] * ey[0] + v[1] * ey[1]) / len;
-                let step = if cx_ >= cos_tol {
-                    (0, 1)
-                } else if cx_ <= -cos_tol {
-                    (0, -1)
-                } else if cy_ >= cos_tol {
-                    (1, 0)
-                } else if cy_ <= -cos_tol {
-                    (-1, 0)
-                } else {
+                let Some((_, axis, sign)) = best else {
                     continue;
                 };
+                let step = sign as i32;
+                let cell = if axis == 0 {
+                    (row[i], col[i] + step)
+                } else {
+                    (row[i] + step, col[i])
+                };
+                if !taken.insert(cell) {
+                    continue;
+                }
                 visited[j] = true;
-                row[j] = row[i] + step.0;
-                col[j] = col[i] + step.1;
+                (row[j], col[j]) = cell;
+                let mut b = basis[i];
+                b[axis] = [sign * v[0], sign * v[1]];
+                basis[j] = b;
                 queue.push_back(j);
             }
         }

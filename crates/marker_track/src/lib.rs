@@ -37,7 +37,7 @@ pub use config::TrackerConfig;
 pub use detect::{detect, Blob, Detection};
 pub use error::TrackError;
 pub use frame::Frame;
-pub use track::{MarkerSet, TrackOutput, Tracker};
+pub use track::{MarkerSet, TrackOutput, TrackState, Tracker};
 
 /// Version of this crate.
 pub fn version() -> &'static str {

@@ -47,6 +47,10 @@ pub struct Tracker {
     order: Vec<u32>,
     nbr_start: Vec<u32>,
     nbr: Vec<u32>,
+    /// Per marker: its neighbours that come before it in `order` (found earlier in the same
+    /// frame), as ranges of `prior`.
+    prior_start: Vec<u32>,
+    prior: Vec<u32>,
     interp: FlowInterp,
 }
 
@@ -285,45 +289,82 @@ unsafe fn rgb_groups_avx2<const G: usize>(f: &Frame, w: &WindowSpec, split: usiz
     let zero = _mm256_setzero_si256();
     let top = _mm256_set1_epi32(765);
     let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let nn = _mm256_set1_epi32(n as i32);
     let gx = _mm256_set1_epi32(w.gx);
+    let gy = _mm256_set1_epi32(w.gy);
+    // Per lane: the threshold accumulator (1/256 units, advanced by gy each row), the column
+    // mass and the running sum of the column mass after each row (sum_k S_k), from which the
+    // mass x row offset follows without a multiply: sum_dy wt dy = R S_(R-1) - sum_k S_k.
+    let mut tacc = [zero; G];
     let mut cm = [zero; G];
-    let mut cy = [zero; G];
+    let mut cs = [zero; G];
     let mut idx = [zero; G];
-    let mut ramp = [zero; G];
-    let mut keep = [zero; G];
+    let t0 = _mm256_set1_epi32(w.t00 + 128);
     for g in 0..groups {
         idx[g] = _mm256_add_epi32(lane, _mm256_set1_epi32(8 * g as i32));
-        ramp[g] = _mm256_mullo_epi32(gx, idx[g]);
-        keep[g] = _mm256_cmpgt_epi32(nn, idx[g]);
+        tacc[g] = _mm256_add_epi32(t0, _mm256_mullo_epi32(gx, idx[g]));
     }
     let base = data.as_ptr();
-    for (dy, y) in (w.y0..=w.y1).enumerate() {
-        let row = base.add((y * width + w.x0) * 3);
-        let acc0 = _mm256_set1_epi32(w.t00 + w.gy * dy as i32 + 128);
-        let dyv = _mm256_set1_epi32(dy as i32);
+    let stride = 3 * width;
+    let mut row = base.add((w.y0 * width + w.x0) * 3);
+    for _ in w.y0..=w.y1 {
         for g in 0..groups {
             let p = row.add(24 * g);
             // SAFETY: both 16-byte loads end at or before `last` (checked above).
             let raw = _mm256_loadu2_m128i(p.add(12) as *const __m128i, p as *const __m128i);
             let b = _mm256_shuffle_epi8(raw, shuf);
             let v = _mm256_madd_epi16(_mm256_maddubs_epi16(b, ones8), ones16);
-            let t = _mm256_min_epi32(
-                _mm256_max_epi32(_mm256_srai_epi32(_mm256_add_epi32(acc0, ramp[g]), 8), zero),
-                top,
-            );
-            let wt = _mm256_and_si256(_mm256_max_epi32(_mm256_sub_epi32(t, v), zero), keep[g]);
+            // min(thr, 765) - v, floored at 0: a negative threshold gives 0 as the clamp at
+            // 0 would.
+            let t = _mm256_min_epi32(_mm256_srai_epi32(tacc[g], 8), top);
+            let wt = _mm256_max_epi32(_mm256_sub_epi32(t, v), zero);
             cm[g] = _mm256_add_epi32(cm[g], wt);
-            cy[g] = _mm256_add_epi32(cy[g], _mm256_mullo_epi32(wt, dyv));
+            cs[g] = _mm256_add_epi32(cs[g], cm[g]);
+            tacc[g] = _mm256_add_epi32(tacc[g], gy);
         }
+        row = row.wrapping_add(stride);
     }
-    let mut m = [0u32; 32];
-    let mut yy = [0u32; 32];
+    // The three parts by lane masks (lanes at or beyond the window's width count nothing),
+    // summed over the groups, then across the lanes.
+    let rows = _mm256_set1_epi32((w.y1 + 1 - w.y0) as i32);
+    let nn = _mm256_set1_epi32(n as i32);
+    let sp = _mm256_set1_epi32(split as i32);
+    let (mut ml, mut mc, mut mt) = (zero, zero, zero);
+    let (mut xl, mut xt) = (zero, zero);
+    let (mut yl, mut yc, mut yt) = (zero, zero, zero);
     for g in 0..groups {
-        _mm256_storeu_si256(m.as_mut_ptr().add(8 * g) as *mut __m256i, cm[g]);
-        _mm256_storeu_si256(yy.as_mut_ptr().add(8 * g) as *mut __m256i, cy[g]);
+        let keep = _mm256_cmpgt_epi32(nn, idx[g]);
+        let lt = _mm256_and_si256(_mm256_cmpgt_epi32(sp, idx[g]), keep);
+        let eq = _mm256_and_si256(_mm256_cmpeq_epi32(sp, idx[g]), keep);
+        let m = _mm256_and_si256(cm[g], keep);
+        let x = _mm256_mullo_epi32(m, idx[g]);
+        let y = _mm256_and_si256(
+            _mm256_sub_epi32(_mm256_mullo_epi32(cm[g], rows), cs[g]),
+            keep,
+        );
+        ml = _mm256_add_epi32(ml, _mm256_and_si256(m, lt));
+        mc = _mm256_add_epi32(mc, _mm256_and_si256(m, eq));
+        mt = _mm256_add_epi32(mt, m);
+        xl = _mm256_add_epi32(xl, _mm256_and_si256(x, lt));
+        xt = _mm256_add_epi32(xt, x);
+        yl = _mm256_add_epi32(yl, _mm256_and_si256(y, lt));
+        yc = _mm256_add_epi32(yc, _mm256_and_si256(y, eq));
+        yt = _mm256_add_epi32(yt, y);
     }
-    Some(split_profiles(&m[..n], &yy[..n], split))
+    let hsum = |v: __m256i| -> u64 {
+        let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+        _mm_cvtsi128_si32(s) as u32 as u64
+    };
+    let (ml, mc, mt) = (hsum(ml), hsum(mc), hsum(mt));
+    let (xl, xt) = (hsum(xl), hsum(xt));
+    let (yl, yc, yt) = (hsum(yl), hsum(yc), hsum(yt));
+    let xc = mc * split as u64;
+    Some(Sums {
+        m: [ml, mc, mt - ml - mc],
+        sx: [xl, xc, xt - xl - xc],
+        sy: [yl, yc, yt - yl - yc],
+    })
 }
 
 /// The accumulator for the window's width: fixed lanes up to 64 columns, else the general one.
@@ -368,7 +409,7 @@ fn accumulate_dispatch(f: &Frame, w: &WindowSpec, split: usize) -> Sums {
 }
 
 /// How many markers ahead the tracker prefetches window rows.
-const PREFETCH_AHEAD: usize = 4;
+const PREFETCH_AHEAD: usize = 8;
 
 /// Nearest integer, without a libm call (valid above -8192).
 #[inline(always)]
@@ -397,6 +438,185 @@ fn med(v: &mut [f32]) -> f32 {
         v[n / 2]
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The darkest pixel of the window `[x0, x1] x [y0, y1]` against the ink threshold plane:
+/// `(weight, x, y)` of the first pixel (row by row) whose weight
+/// `max(0, thr(x, y) - 256 I(x, y))` (f32, truncated) exceeds the weight of `best` and every
+/// pixel before it; `best` when none does. The same f32 operations as pixel by pixel, row
+/// by row (the plane's x part once per window), in loops that vectorise with AVX2.
+fn darkest(
+    f: &Frame,
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    thr: Plane,
+    best: (u32, i32, i32),
+) -> (u32, i32, i32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if f.channels() == 3 && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { darkest_rgb_avx2(f, x0, x1, y0, y1, thr, best) };
+        }
+    }
+    darkest_generic(f, x0, x1, y0, y1, thr, best)
+}
+
+/// [`darkest`] of an RGB frame with AVX2, 8 pixels at a time (channels summed by a byte
+/// shuffle and two multiply-adds, then the same f32 operations); rows whose loads would run
+/// past the frame, and weights of 2^31 or more, go the generic way.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn darkest_rgb_avx2(
+    f: &Frame,
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    thr: Plane,
+    mut best: (u32, i32, i32),
+) -> (u32, i32, i32) {
+    use std::arch::x86_64::*;
+    let n = x1 + 1 - x0;
+    let (data, width) = (f.data(), f.width());
+    let tx: Vec<f32> = (x0..=x1)
+        .map(|x| thr.base as f32 + thr.gx as f32 * (x as f32 - thr.x))
+        .collect();
+    let shuf = _mm256_setr_epi8(
+        0, 1, 2, -128, 3, 4, 5, -128, 6, 7, 8, -128, 9, 10, 11, -128, 0, 1, 2, -128, 3, 4, 5, -128,
+        6, 7, 8, -128, 9, 10, 11, -128,
+    );
+    let ones8 = _mm256_set1_epi8(1);
+    let ones16 = _mm256_set1_epi16(1);
+    let k256 = _mm256_set1_ps(256.0);
+    let zero = _mm256_setzero_ps();
+    let big = _mm256_set1_ps(2147483648.0);
+    let mut v = vec![0u32; n.div_ceil(8) * 8];
+    let full = n / 8 * 8;
+    for y in y0..=y1 {
+        let start = 3 * (y * width + x0);
+        // The last 8-pixel load of the row reads 28 bytes from 3 (full - 8) past its start.
+        if full == 0 || start + 3 * full + 4 > data.len() {
+            best = darkest_generic(f, x0, x1, y, y, thr, best);
+            continue;
+        }
+        let ty = _mm256_set1_ps(thr.gy as f32 * (y as f32 - thr.y));
+        let mut mx = _mm256_setzero_si256();
+        let mut over = _mm256_setzero_ps();
+        let p0 = data.as_ptr().add(start);
+        for k in (0..full).step_by(8) {
+            let p = p0.add(3 * k);
+            // SAFETY: the two 16-byte loads end at 3 k + 28 <= 3 full + 4 bytes past `start`.
+            let raw = _mm256_loadu2_m128i(p.add(12) as *const __m128i, p as *const __m128i);
+            let b = _mm256_shuffle_epi8(raw, shuf);
+            let i = _mm256_cvtepi32_ps(_mm256_madd_epi16(_mm256_maddubs_epi16(b, ones8), ones16));
+            let t = _mm256_add_ps(_mm256_loadu_ps(tx.as_ptr().add(k)), ty);
+            let w = _mm256_max_ps(_mm256_sub_ps(t, _mm256_mul_ps(k256, i)), zero);
+            over = _mm256_or_ps(over, _mm256_cmp_ps::<_CMP_GE_OQ>(w, big));
+            let q = _mm256_cvttps_epi32(w);
+            mx = _mm256_max_epu32(mx, q);
+            _mm256_storeu_si256(v.as_mut_ptr().add(k) as *mut __m256i, q);
+        }
+        if _mm256_movemask_ps(over) != 0 {
+            best = darkest_generic(f, x0, x1, y, y, thr, best);
+            continue;
+        }
+        let mut lanes = [0u32; 8];
+        _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, mx);
+        let tyf = thr.gy as f32 * (y as f32 - thr.y);
+        for k in full..n {
+            let p = &data[start + 3 * k..start + 3 * k + 3];
+            let i = (p[0] as u32 + p[1] as u32 + p[2] as u32) as f32;
+            v[k] = (tx[k] + tyf - 256.0 * i).max(0.0) as u32;
+        }
+        let top = lanes
+            .iter()
+            .copied()
+            .chain(v[full..n].iter().copied())
+            .max()
+            .unwrap_or(0);
+        if top > best.0 {
+            let k = v[..n].iter().position(|&q| q == top).unwrap_or(0);
+            best = (top, (x0 + k) as i32, y as i32);
+        }
+    }
+    best
+}
+
+#[inline(always)]
+fn darkest_generic(
+    f: &Frame,
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    thr: Plane,
+    mut best: (u32, i32, i32),
+) -> (u32, i32, i32) {
+    let n = x1 + 1 - x0;
+    let (data, width, c) = (f.data(), f.width(), f.channels());
+    // thr.base + gx (x - x_ref), then + gy (y - y_ref): the order of the pixel-wise sum.
+    let tx: Vec<f32> = (x0..=x1)
+        .map(|x| thr.base as f32 + thr.gx as f32 * (x as f32 - thr.x))
+        .collect();
+    let mut inten = vec![0f32; n];
+    let mut v = vec![0u32; n];
+    for y in y0..=y1 {
+        let start = y * width + x0;
+        if c == 3 {
+            for (o, p) in inten
+                .iter_mut()
+                .zip(data[3 * start..3 * (start + n)].chunks_exact(3))
+            {
+                *o = (p[0] as u32 + p[1] as u32 + p[2] as u32) as f32;
+            }
+        } else {
+            for (o, &p) in inten.iter_mut().zip(&data[start..start + n]) {
+                *o = (3 * p as u32) as f32;
+            }
+        }
+        let ty = thr.gy as f32 * (y as f32 - thr.y);
+        for ((o, &t), &i) in v.iter_mut().zip(&tx).zip(&inten) {
+            *o = (t + ty - 256.0 * i).max(0.0) as u32;
+        }
+        let top = v.iter().copied().max().unwrap_or(0);
+        if top > best.0 {
+            let k = v.iter().position(|&q| q == top).unwrap_or(0);
+            best = (top, (x0 + k) as i32, y as i32);
+        }
+    }
+    best
+}
+
+/// Median increment (x and y apart) of the markers of `list` that pass `use_it` (at most 8),
+/// and how many were used; `None` when none passes.
+#[inline]
+fn median_increment(
+    list: &[u32],
+    inc: &[[f32; 2]],
+    use_it: impl Fn(usize) -> bool,
+) -> Option<([f32; 2], usize)> {
+    let mut xs = [0f32; 8];
+    let mut ys = [0f32; 8];
+    let mut n = 0;
+    for &j in list {
+        let j = j as usize;
+        if use_it(j) && n < 8 {
+            xs[n] = inc[j][0];
+            ys[n] = inc[j][1];
+            n += 1;
+        }
+    }
+    if n == 0 {
+        None
+    } else {
+        Some(([med(&mut xs[..n]), med(&mut ys[..n])], n))
     }
 }
 
@@ -454,6 +674,8 @@ impl Tracker {
             order: vec![],
             nbr_start: vec![],
             nbr: vec![],
+            prior_start: vec![],
+            prior: vec![],
             interp: FlowInterp::new(&[], 1.0, w, h, 1, 1, 1),
         };
         // Refine every detection with the tracker's own estimator, so that reference and
@@ -469,7 +691,12 @@ impl Tracker {
                 y: b.y,
             };
             if let Some(win) = t.locate(frame, [b.x, b.y], thr) {
-                if t.inside([win.x, win.y]) && win.mass > 0.0 {
+                // Two detections that settle on the same marker (the dots of a pair the merge
+                // left apart at the border) make one marker.
+                let twin = positions.iter().any(|q: &[f32; 2]| {
+                    (q[0] - win.x).powi(2) + (q[1] - win.y).powi(2) < (0.3 * spacing).powi(2)
+                });
+                if t.inside([win.x, win.y]) && win.mass > 0.0 && !twin {
                     positions.push([win.x, win.y]);
                     t.thr.push(thr);
                     t.ref_mass.push(win.mass);
@@ -518,9 +745,21 @@ impl Tracker {
         t.reference.positions = positions;
         t.reference.rows = rows;
         t.reference.cols = cols;
-        t.order = order;
+        let mut rank = vec![0usize; n];
+        for (k, &i) in order.iter().enumerate() {
+            rank[i as usize] = k;
+        }
+        let mut prior_start = vec![0u32];
+        let mut prior = Vec::new();
+        for (i, list) in nbrs.iter().enumerate() {
+            prior.extend(list.iter().filter(|&&j| rank[j as usize] < rank[i]));
+            prior_start.push(prior.len() as u32);
+        }
         t.nbr_start = nbr_start;
         t.nbr = nbr;
+        t.prior_start = prior_start;
+        t.prior = prior;
+        t.order = order;
         Ok(t)
     }
 
@@ -546,6 +785,11 @@ impl Tracker {
 
     fn neighbors(&self, i: usize) -> &[u32] {
         &self.nbr[self.nbr_start[i] as usize..self.nbr_start[i + 1] as usize]
+    }
+
+    /// The neighbours of `i` found before it in each frame (see `order`).
+    fn prior_neighbors(&self, i: usize) -> &[u32] {
+        &self.prior[self.prior_start[i] as usize..self.prior_start[i + 1] as usize]
     }
 
     /// Whether a marker centred at `p` lies fully inside the image.
@@ -666,17 +910,19 @@ impl Tracker {
         let (w, h) = (f.width() as i32, f.height() as i32);
         let ix = iround(pred[0]);
         let iy = iround(pred[1]);
+        let (x0, x1) = ((ix - r).max(0), (ix + r).min(w - 1));
+        let (y0, y1) = ((iy - r).max(0), (iy + r).min(h - 1));
         let mut best = (0u32, ix, iy);
-        for y in (iy - r).max(0)..=(iy + r).min(h - 1) {
-            for x in (ix - r).max(0)..=(ix + r).min(w - 1) {
-                let t = thr.base as f32
-                    + thr.gx as f32 * (x as f32 - thr.x)
-                    + thr.gy as f32 * (y as f32 - thr.y);
-                let v = (t - 256.0 * f.intensity(x as usize, y as usize) as f32).max(0.0) as u32;
-                if v > best.0 {
-                    best = (v, x, y);
-                }
-            }
+        if x0 <= x1 && y0 <= y1 {
+            best = darkest(
+                f,
+                x0 as usize,
+                x1 as usize,
+                y0 as usize,
+                y1 as usize,
+                thr,
+                best,
+            );
         }
         if best.0 == 0 {
             return None;
@@ -715,18 +961,21 @@ impl Tracker {
             let (ix, iy) = (iround(p[0]), iround(p[1]));
             let x0 = (ix - self.hx).clamp(0, w - 1) as usize;
             let x1 = (ix + self.hx).clamp(0, w - 1) as usize;
+            let y0 = (iy - self.hy).clamp(0, h - 1) as usize;
+            let y1 = (iy + self.hy).clamp(0, h - 1) as usize;
             let c = f.channels();
-            let data = f.data();
-            for y in (iy - self.hy).clamp(0, h - 1)..=(iy + self.hy).clamp(0, h - 1) {
-                let a = (y as usize * f.width() + x0) * c;
-                let b = (y as usize * f.width() + x1) * c;
-                for off in [a, b] {
-                    let ptr = data[off..].as_ptr() as *const i8;
-                    // SAFETY: a prefetch is only a hint; `ptr` points into `data`.
-                    unsafe {
-                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ptr)
-                    };
+            let stride = f.width() * c;
+            let span = (x1 - x0) * c;
+            // Pointer arithmetic only (a prefetch never faults); every address lies in the frame.
+            let mut a = f.data().as_ptr().wrapping_add((y0 * f.width() + x0) * c) as *const i8;
+            for _ in y0..=y1 {
+                // SAFETY: a prefetch is only a hint.
+                unsafe {
+                    use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+                    _mm_prefetch::<_MM_HINT_T0>(a);
+                    _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add(span));
                 }
+                a = a.wrapping_add(stride);
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -741,33 +990,7 @@ impl Tracker {
         inc: &[[f32; 2]],
         use_it: impl Fn(usize) -> bool,
     ) -> Option<[f32; 2]> {
-        self.neighbor_increment_n(i, inc, use_it).map(|(v, _)| v)
-    }
-
-    /// [`Tracker::neighbor_increment`] and the number of neighbours it used.
-    #[inline]
-    fn neighbor_increment_n(
-        &self,
-        i: usize,
-        inc: &[[f32; 2]],
-        use_it: impl Fn(usize) -> bool,
-    ) -> Option<([f32; 2], usize)> {
-        let mut xs = [0f32; 8];
-        let mut ys = [0f32; 8];
-        let mut n = 0;
-        for &j in self.neighbors(i) {
-            let j = j as usize;
-            if use_it(j) && n < 8 {
-                xs[n] = inc[j][0];
-                ys[n] = inc[j][1];
-                n += 1;
-            }
-        }
-        if n == 0 {
-            None
-        } else {
-            Some(([med(&mut xs[..n]), med(&mut ys[..n])], n))
-        }
+        median_increment(self.neighbors(i), inc, use_it).map(|(v, _)| v)
     }
 
     /// Tracks one frame given the previous positions and per-marker velocities; writes the
@@ -783,7 +1006,6 @@ impl Tracker {
         self.check_frame(f)?;
         let m = self.n_markers();
         let mut inc = vec![[0f32; 2]; m];
-        let mut done = vec![false; m];
         // Markers whose motion already agrees with the median of at least two neighbours found
         // before them need no second check.
         let mut agreed = vec![false; m];
@@ -793,8 +1015,12 @@ impl Tracker {
                 self.prefetch(f, prev[j as usize]);
             }
             let i = i as usize;
-            let (step, n_used) = self
-                .neighbor_increment_n(i, &inc, |j| done[j] && tracked[j])
+            // The neighbours found before `i` in this frame, where tracked.
+            // A single neighbour is no consensus: one marker that jumped to its neighbour's
+            // place (a smeared edge contact) would drag the whole grid line after it, so the
+            // marker's own motion predicts instead.
+            let (step, n_used) = median_increment(self.prior_neighbors(i), &inc, |j| tracked[j])
+                .filter(|&(_, n)| n >= 2)
                 .unwrap_or((vel[i], 0));
             let pred = [prev[i][0] + step[0], prev[i][1] + step[1]];
             match self.find(f, i, pred, true) {
@@ -808,7 +1034,6 @@ impl Tracker {
                 }
             }
             inc[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
-            done[i] = true;
             agreed[i] = tracked[i]
                 && n_used >= 2
                 && (inc[i][0] - step[0]).powi(2) + (inc[i][1] - step[1]).powi(2)
@@ -886,24 +1111,121 @@ impl Tracker {
         channels: usize,
         frame: impl Fn(usize) -> &'a [u8],
     ) -> Result<(Vec<[f32; 2]>, Vec<bool>), TrackError> {
+        let mut state = self.new_state();
+        self.track_positions_from(n_frames, channels, frame, &mut state)
+    }
+
+    /// Like [`Tracker::track_positions_with`], continuing from `state` (the previous frame's
+    /// positions and motion) and leaving it at the last frame.
+    fn track_positions_from<'a>(
+        &self,
+        n_frames: usize,
+        channels: usize,
+        frame: impl Fn(usize) -> &'a [u8],
+        state: &mut TrackState,
+    ) -> Result<(Vec<[f32; 2]>, Vec<bool>), TrackError> {
         let m = self.n_markers();
         let mut pos = vec![[0f32; 2]; n_frames * m];
         let mut tracked = vec![false; n_frames * m];
-        let mut prev = self.reference.positions.clone();
-        let mut vel = vec![[0f32; 2]; m];
+        let (prev, vel) = (&mut state.prev, &mut state.vel);
         for k in 0..n_frames {
             let f = Frame::new(frame(k), self.width, self.height, channels)?;
             let (cur, tr) = (
                 &mut pos[k * m..(k + 1) * m],
                 &mut tracked[k * m..(k + 1) * m],
             );
-            self.track_frame(&f, &prev, &vel, cur, tr)?;
+            self.track_frame(&f, prev, vel, cur, tr)?;
             for i in 0..m {
                 vel[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
             }
             prev.copy_from_slice(cur);
         }
         Ok((pos, tracked))
+    }
+
+    /// A fingerprint of the reference (frame size and marker positions), so that a state is
+    /// only continued by the tracker that started it.
+    fn key(&self) -> u64 {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let mut eat = |v: u64| {
+            h ^= v;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        };
+        eat(self.width as u64);
+        eat(self.height as u64);
+        for p in &self.reference.positions {
+            eat(p[0].to_bits() as u64);
+            eat(p[1].to_bits() as u64);
+        }
+        h
+    }
+
+    /// The state of a sequence before its first frame: every marker at its reference
+    /// position, at rest.
+    pub fn new_state(&self) -> TrackState {
+        let m = self.n_markers();
+        TrackState {
+            n_markers: m,
+            tracker_key: self.key(),
+            frames_done: 0,
+            prev: self.reference.positions.clone(),
+            vel: vec![[0f32; 2]; m],
+            base: None,
+        }
+    }
+
+    /// Tracks and analyses the next `n_frames` frames of a sequence that `state` follows
+    /// (from [`Tracker::new_state`]): a long recording tracked chunk by chunk gives the
+    /// results of one [`Tracker::track`] call over all its frames, bit for bit (the slip base
+    /// is the sequence's first frame, kept in the state).
+    pub fn track_chunk(
+        &self,
+        frames: &[u8],
+        n_frames: usize,
+        channels: usize,
+        state: &mut TrackState,
+        parallel: bool,
+    ) -> Result<TrackOutput, TrackError> {
+        let m = self.n_markers();
+        if state.n_markers != m || state.prev.len() != m || state.vel.len() != m {
+            return Err(TrackError::ShapeMismatch(format!(
+                "the state follows {} markers, this tracker has {m}",
+                state.n_markers
+            )));
+        }
+        if state.tracker_key != self.key() {
+            return Err(TrackError::ShapeMismatch(
+                "the state follows a sequence of another tracker (other reference markers)".into(),
+            ));
+        }
+        let fsize = self.width * self.height * channels;
+        if frames.len() != n_frames * fsize {
+            return Err(TrackError::ShapeMismatch(format!(
+                "frames hold {} bytes, expected {n_frames} frames of {}x{}x{channels}",
+                frames.len(),
+                self.width,
+                self.height
+            )));
+        }
+        let mut next = state.clone();
+        let (pos, tracked) = self.track_positions_from(
+            n_frames,
+            channels,
+            |k| &frames[k * fsize..(k + 1) * fsize],
+            &mut next,
+        )?;
+        if next.base.is_none() && n_frames > 0 {
+            next.base = Some((pos[..m].to_vec(), tracked[..m].to_vec()));
+        }
+        let base = if self.cfg.slip_since_first {
+            next.base.as_ref().map(|(p, t)| (&p[..], &t[..]))
+        } else {
+            None
+        };
+        let out = self.analyse_with_base(&pos, &tracked, n_frames, parallel, base);
+        next.frames_done += n_frames;
+        *state = next;
+        Ok(out)
     }
 
     /// Flow, summaries and slip of frame `k` of a tracked sequence, into `out`.
@@ -970,6 +1292,21 @@ impl Tracker {
         n_frames: usize,
         parallel: bool,
     ) -> TrackOutput {
+        let m = self.n_markers();
+        let base = (self.cfg.slip_since_first && n_frames > 0).then(|| (&pos[..m], &tracked[..m]));
+        self.analyse_with_base(pos, tracked, n_frames, parallel, base)
+    }
+
+    /// [`Tracker::analyse`] with the slip judged against `base` (positions and tracked flags
+    /// of a frame), or against the reference where `None`.
+    fn analyse_with_base(
+        &self,
+        pos: &[[f32; 2]],
+        tracked: &[bool],
+        n_frames: usize,
+        parallel: bool,
+        base: Option<(&[[f32; 2]], &[bool])>,
+    ) -> TrackOutput {
         use rayon::prelude::*;
         let m = self.n_markers();
         let (gh, gw) = self.cfg.flow_grid;
@@ -1021,7 +1358,6 @@ impl Tracker {
                 },
             )
             .collect();
-        let base = (self.cfg.slip_since_first && n_frames > 0).then(|| (&pos[..m], &tracked[..m]));
         let run = |(k, out): (usize, FrameOut<'_>)| {
             self.analyse_frame(
                 &pos[k * m..(k + 1) * m],
@@ -1037,6 +1373,21 @@ impl Tracker {
         }
         o
     }
+}
+
+/// Where a sequence tracked chunk by chunk ([`Tracker::track_chunk`]) stands.
+#[derive(Debug, Clone)]
+pub struct TrackState {
+    n_markers: usize,
+    tracker_key: u64,
+    /// Frames tracked so far.
+    pub frames_done: usize,
+    /// Positions in the last frame tracked (the reference before the first).
+    prev: Vec<[f32; 2]>,
+    /// Motion from the frame before the last to the last.
+    vel: Vec<[f32; 2]>,
+    /// Positions and tracked flags of the sequence's first frame (the slip base).
+    base: Option<(Vec<[f32; 2]>, Vec<bool>)>,
 }
 
 struct FrameOut<'a> {
@@ -1057,6 +1408,60 @@ struct FrameOut<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The vectorised darkest-pixel search gives the pixel-by-pixel one's answer, for windows
+    /// of every width, clipped at every edge, with random threshold planes.
+    #[test]
+    fn darkest_matches_pixel_by_pixel() {
+        let (w, h) = (83usize, 47usize);
+        let mut state = 777u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for c in [1usize, 3] {
+            let data: Vec<u8> = (0..w * h * c).map(|_| next() as u8).collect();
+            let f = Frame::new(&data, w, h, c).unwrap();
+            for _ in 0..2000 {
+                let r = 1 + (next() % 30) as i32;
+                let (ix, iy) = ((next() % w as u32) as i32, (next() % h as u32) as i32);
+                let (x0, x1) = (
+                    (ix - r).max(0) as usize,
+                    (ix + r).min(w as i32 - 1) as usize,
+                );
+                let (y0, y1) = (
+                    (iy - r).max(0) as usize,
+                    (iy + r).min(h as i32 - 1) as usize,
+                );
+                let thr = Plane {
+                    base: (next() % 400_000) as i32,
+                    gx: (next() % 4001) as i32 - 2000,
+                    gy: (next() % 4001) as i32 - 2000,
+                    x: ix as f32 + 0.3,
+                    y: iy as f32 - 0.7,
+                };
+                let mut want = (0u32, ix, iy);
+                for y in y0..=y1 {
+                    for x in x0..=x1 {
+                        let t = thr.base as f32
+                            + thr.gx as f32 * (x as f32 - thr.x)
+                            + thr.gy as f32 * (y as f32 - thr.y);
+                        let v = (t - 256.0 * f.intensity(x, y) as f32).max(0.0) as u32;
+                        if v > want.0 {
+                            want = (v, x as i32, y as i32);
+                        }
+                    }
+                }
+                assert_eq!(
+                    darkest(&f, x0, x1, y0, y1, thr, (0, ix, iy)),
+                    want,
+                    "c {c} r {r}"
+                );
+            }
+        }
+    }
 
     /// The fast accumulators (fixed lanes, AVX2) give the general one's sums exactly, for
     /// windows of every width, clipped at every edge, in RGB and grayscale frames.

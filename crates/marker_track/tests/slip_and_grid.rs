@@ -2,7 +2,7 @@
 
 use marker_track::slip::detect_slip;
 use marker_track::synth::{fields, SynthConfig};
-use marker_track::{detect, Frame, Tracker, TrackerConfig};
+use marker_track::{detect, grid, Frame, Tracker, TrackerConfig};
 
 fn reference(cfg: &SynthConfig) -> (Vec<[f32; 2]>, Vec<u8>) {
     let p0 = cfg.lattice();
@@ -100,6 +100,61 @@ fn grid_rows_and_cols_match_the_lattice() {
                 "{name}: marker {i}"
             );
         }
+    }
+}
+
+/// A GelSlim 2.0-like view: the lattice seen in perspective (a keystone: rows at the top 0.6
+/// times as wide and as far apart as at the bottom, columns converging by up to 25 degrees),
+/// plus spurious blobs off the grid. Every lattice marker gets its true (row, col) up to an
+/// offset, and no grid cell is given twice.
+#[test]
+fn grid_follows_a_perspective_view() {
+    let (nr, nc) = (18usize, 22usize);
+    let mut pts = Vec::new();
+    let mut truth = Vec::new();
+    for r in 0..nr {
+        for c in 0..nc {
+            // v in [0, 1] down the view; the scale grows from 0.6 at the top to 1 at the bottom,
+            // and rows are spaced by the local scale.
+            let v = r as f32 / (nr - 1) as f32;
+            let y = 20.0 + 12.0 * (0.6 * r as f32 + 0.2 * (r * r) as f32 / (nr - 1) as f32);
+            let s = 0.6 + 0.4 * v;
+            let x = 213.0 + s * 12.0 * (c as f32 - (nc - 1) as f32 / 2.0);
+            pts.push([x, y]);
+            truth.push((r as i32, c as i32));
+        }
+    }
+    // Spurious blobs off the lattice (dust, the sensor's edge).
+    for (k, q) in [[3.0f32, 5.0], [420.0, 300.0], [100.5, 26.0], [330.0, 150.3]]
+        .iter()
+        .enumerate()
+    {
+        pts.push([q[0] + k as f32 * 0.1, q[1]]);
+        truth.push((-1, -1));
+    }
+    // The spacing the detector would measure: the median nearest-neighbour distance.
+    let spacing = 10.0;
+    let nbrs = grid::neighbors(&pts, spacing);
+    let (rows, cols) = grid::rows_cols(&pts, &nbrs, spacing);
+    let lattice = nr * nc;
+    let i0 = (0..lattice).find(|&i| rows[i] >= 0).unwrap();
+    let mut cells = std::collections::HashSet::new();
+    for i in 0..pts.len() {
+        if rows[i] >= 0 {
+            assert!(
+                cells.insert((rows[i], cols[i])),
+                "cell of marker {i} given twice"
+            );
+        }
+    }
+    for i in 0..lattice {
+        assert!(rows[i] >= 0, "lattice marker {i} at {:?} unplaced", pts[i]);
+        assert_eq!(
+            (rows[i] - rows[i0], cols[i] - cols[i0]),
+            (truth[i].0 - truth[i0].0, truth[i].1 - truth[i0].1),
+            "marker {i} at {:?}",
+            pts[i]
+        );
     }
 }
 

@@ -1,7 +1,7 @@
 //! Bindings of `marker_track`: conversion and validation only.
 
 use marker_track::synth::SynthConfig;
-use marker_track::{Frame, TrackOutput, Tracker, TrackerConfig};
+use marker_track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
 use numpy::{
     IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
     PyUntypedArray, PyUntypedArrayMethods,
@@ -315,6 +315,65 @@ impl PyTracker {
             .map_err(validate::value_error)?;
         output_dict(py, out)
     }
+
+    /// Tracks the next frames (F, H, W, 3) or (F, H, W) uint8 of the sequence that `state`
+    /// follows and advances it; the chunks of a sequence give one `track` call's results.
+    fn track_chunk<'py>(
+        &self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyAny>,
+        state: &Bound<'py, PyTrackState>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
+        let shape = a.shape().to_vec();
+        let (h, w, c) = image_dims("frames", &shape, 1)?;
+        let (th, tw) = (self.inner.height(), self.inner.width());
+        if (h, w) != (th, tw) {
+            return Err(PyValueError::new_err(format!(
+                "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
+                 {shape:?}"
+            )));
+        }
+        let data = a.as_slice()?;
+        let n = shape[0];
+        let st = state.get();
+        let out = py
+            .detach(|| {
+                let mut guard = lock_state(&st.inner).map_err(|e| e.to_string())?;
+                self.inner
+                    .track_chunk(data, n, c, &mut guard, true)
+                    .map_err(|e| format!("state: {e}"))
+            })
+            .map_err(PyValueError::new_err)?;
+        output_dict(py, out)
+    }
+}
+
+/// Where a sequence tracked chunk by chunk stands (`MarkerTrackerCore.track_chunk`).
+#[pyclass(name = "TrackStateCore", module = "tactinsert._native", frozen)]
+struct PyTrackState {
+    inner: std::sync::Mutex<TrackState>,
+}
+
+#[pymethods]
+impl PyTrackState {
+    /// The state before the first frame of a sequence tracked by `tracker`.
+    #[new]
+    fn new(tracker: PyRef<'_, PyTracker>) -> Self {
+        PyTrackState {
+            inner: std::sync::Mutex::new(tracker.inner.new_state()),
+        }
+    }
+    /// Frames tracked so far.
+    #[getter]
+    fn frames_done(&self) -> PyResult<usize> {
+        Ok(lock_state(&self.inner)?.frames_done)
+    }
+}
+
+fn lock_state(m: &std::sync::Mutex<TrackState>) -> PyResult<std::sync::MutexGuard<'_, TrackState>> {
+    m.lock()
+        .map_err(|_| PyValueError::new_err("state: poisoned by an earlier failure"))
 }
 
 /// Tracks an acquisition (F, S, H, W, 3) or (F, S, H, W) with one tracker per sensor.
@@ -498,6 +557,7 @@ fn synth_lattice<'py>(
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTracker>()?;
+    m.add_class::<PyTrackState>()?;
     m.add_function(wrap_pyfunction!(track_acquisition, m)?)?;
     m.add_function(wrap_pyfunction!(detect_markers, m)?)?;
     m.add_function(wrap_pyfunction!(synth_frame, m)?)?;
