@@ -2,8 +2,9 @@
 implementation of the same model, the way the Python renderers of Taxim and FOTS work
 (full-resolution height map, np.gradient normals, per-pixel shading, a Python loop over markers).
 
-Run: ``.venv/bin/python benches/bench_contact_sim.py [--frames N]``. The last printed line is
-one JSON object.
+Run: ``.venv/bin/python benches/bench_contact_sim.py [--frames N] [--env-attempts N] [--hash]``.
+The last printed line is one JSON object. ``--hash`` only prints the SHA-256 of a fixed set of
+frames and their ground truth, to check that a speed-up changed no output.
 """
 
 from __future__ import annotations
@@ -189,6 +190,105 @@ class NumpyRenderer:
         return np.clip(img + 0.5, 0, 255).astype(np.uint8), pos.astype(np.float32)
 
 
+def frames_hash() -> str:
+    """SHA-256 of rendered frames and their ground truth over 8 objects x 6 poses x 4 configs,
+    serial and parallel: a speed-up that keeps it changed no output."""
+    import hashlib
+
+    from tactinsert.objects import all_objects
+    from tactinsert.sensor_model import pose_from_euler
+
+    cfgs = [
+        SensorConfig(),
+        SensorConfig(pad_curvature_radius=0.05, noise_std=0.0),
+        SensorConfig.randomized(np.random.default_rng(3)),
+        SensorConfig(marker_style="single", grid_step=8, shear_step=16),
+    ]
+    h = hashlib.sha256()
+    for cfg in cfgs:
+        sim = GelSlimSim(cfg, seed=5)
+        for o in all_objects():
+            name = o.name
+            ps = np.stack(
+                [
+                    side_contact_pose(name, 0.001),
+                    side_contact_pose(name, 0.0007, x=0.002, theta=np.radians(20)),
+                    side_contact_pose(
+                        name, 0.0012, x=-0.001, y=0.001, theta=np.radians(-5), spin=0.4
+                    ),
+                    pose_from_euler(0.002, -0.001, -0.0008, 0.0, 0.0, 0.3),
+                    pose_from_euler(0.004, 0.001, -0.0005, 0.15, -0.1, 0.2),
+                    side_contact_pose(name, -0.001),
+                ]
+            )
+            g = ps.copy()
+            g[:, 0] -= 3e-4
+            g[:, 1] += 2e-4
+            for par in (False, True):
+                a = sim.render(name, ps[:, None], g[:1], fields=True, noise_key=11, parallel=par)
+                hh = hashlib.sha256()
+                for arr in (
+                    a.rgb,
+                    a.markers,
+                    a.contact_area,
+                    a.contact_centroid,
+                    a.normal_force,
+                    a.slip_fraction,
+                    a.depth,
+                    a.contact_mask,
+                    a.shear,
+                ):
+                    hh.update(np.ascontiguousarray(arr).tobytes())
+                h.update(hh.digest())
+    return h.hexdigest()
+
+
+def env_render_cpu(attempts: int) -> dict[str, float]:
+    """CPU time of the renders inside ``InsertionEnv.step`` (hole env, flow, random actions):
+    the env's own poses (mostly the grasped face over the whole pad), configs and call pattern
+    (serial renders, ``parallel=False``: process CPU time is the render's)."""
+    from tactinsert.env import InsertionEnv
+
+    calls: list[tuple[int, float]] = []
+    orig = GelSlimSim.render
+
+    def timed(self, object_name, poses, grasp_poses, out=None, **kw):  # type: ignore[no-untyped-def]
+        c = time.process_time()
+        acq = orig(self, object_name, poses, grasp_poses, out, **kw)
+        calls.append(
+            (int(np.asarray(poses).shape[0] * np.asarray(poses).shape[1]), time.process_time() - c)
+        )
+        return acq
+
+    GelSlimSim.render = timed  # type: ignore[method-assign]
+    try:
+        env = InsertionEnv(env="hole", obs_mode="flow")
+        rng = np.random.default_rng(0)
+        env.reset(seed=0)
+        calls.clear()
+        done = False
+        for _ in range(attempts):
+            if done:
+                env.reset()
+                done = False
+            else:
+                _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+                done = term or trunc
+    finally:
+        GelSlimSim.render = orig  # type: ignore[method-assign]
+    big = [c for n, c in calls if n > 2]  # the attempts' acquisitions (not reference frames)
+    frames = [n for n, _ in calls if n > 2]
+    ms = 1e3 * float(np.mean(big))
+    print(
+        f"env (hole, flow, {attempts} attempts): render {ms:.1f} CPU-ms per attempt "
+        f"({frames[0]} frames), {ms / frames[0]:.3f} CPU-ms/frame"
+    )
+    return {
+        "env_render_cpu_ms_per_attempt": round(ms, 2),
+        "env_render_cpu_ms_per_frame": round(ms / frames[0], 4),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=30, help="frames per sensor of the acquisition")
@@ -196,7 +296,20 @@ def main() -> None:
     ap.add_argument(
         "--baseline-frames", type=int, default=6, help="frames rendered by the baseline"
     )
+    ap.add_argument(
+        "--env-attempts",
+        type=int,
+        default=0,
+        help="also time the renders of N attempts of the insertion env (hole, flow, one thread)",
+    )
+    ap.add_argument(
+        "--hash", action="store_true", help="print the SHA-256 of a set of frames and stop"
+    )
     args = ap.parse_args()
+    if args.hash:
+        print(json.dumps({"frames_sha256": frames_hash()}))
+        return
+    env_fig = env_render_cpu(args.env_attempts) if args.env_attempts > 0 else {}
     cfg = SensorConfig()
     sim = GelSlimSim(cfg, seed=0)
     poses, grasp = scenario(args.frames, 2)
@@ -226,21 +339,67 @@ def main() -> None:
     print(
         f"contact area {1e6 * acq.contact_area.mean():.1f} mm^2 (pad 469 mm^2), markers {sim.n_markers}"
     )
-    # Two more contact sizes: a small patch (the hexagon's edge pressed 0.3 mm) and no contact.
+    # More contact sizes: the cuboid's face over the whole pad (the insertion env's usual frame:
+    # the grasped face covers the gel), a small patch (the hexagon's edge pressed 0.3 mm) and no
+    # contact. Every frame's pose differs (by 0.1 um steps at least): a repeated pose reuses the
+    # renderer's geometry, which the last figure ("repeated_pose": the strip's first frame 60
+    # times) measures on its own.
     extra = {}
     out2 = np.empty_like(out)
-    for label, pose in (
-        ("small_patch", side_contact_pose("hexagon", 0.0003, theta=np.radians(20))),
-        ("no_contact", side_contact_pose("hexagon", -0.001)),
-    ):
-        ps = np.tile(pose, (args.frames, 2, 1))
+    f = args.frames
+    moving = {
+        "full_pad": (
+            "cuboid",
+            np.stack(
+                [
+                    np.stack(
+                        [
+                            side_contact_pose(
+                                "cuboid",
+                                0.0004 + 2e-5 * i / f,
+                                3e-4 * i / f,
+                                0.0,
+                                np.radians(1 + k + i / f),
+                            )
+                            for k in range(2)
+                        ]
+                    )
+                    for i in range(f)
+                ]
+            ),
+        ),
+        "small_patch": (
+            "hexagon",
+            np.stack(
+                [
+                    np.tile(
+                        side_contact_pose("hexagon", 0.0003, x=1e-7 * i, theta=np.radians(20)),
+                        (2, 1),
+                    )
+                    for i in range(f)
+                ]
+            ),
+        ),
+        "no_contact": (
+            "hexagon",
+            np.stack(
+                [
+                    np.tile(side_contact_pose("hexagon", -0.001, x=1e-7 * i), (2, 1))
+                    for i in range(f)
+                ]
+            ),
+        ),
+        "repeated_pose": (OBJECT, np.tile(poses[0], (f, 1, 1))),
+    }
+    for label, (obj, ps) in moving.items():
         c = time.process_time()
         for _ in range(args.repeats):
-            a2 = sim.render("hexagon", ps, ps[0], out=out2, parallel=False)
+            a2 = sim.render(obj, ps, ps[0], out=out2, parallel=False)
         cpu = (time.process_time() - c) / args.repeats / n
         extra[label] = (round(1 / cpu, 1), round(1e6 * float(a2.contact_area.mean()), 2))
         print(
-            f"ours, one core, {label} ({extra[label][1]} mm^2): {1e3 * cpu:.3f} CPU-ms/frame = {1 / cpu:.0f} frames per CPU-second"
+            f"ours, one core, {label} ({obj}, {extra[label][1]} mm^2): {1e3 * cpu:.3f} CPU-ms/frame "
+            f"= {1 / cpu:.0f} frames per CPU-second, acquisition {1e3 * cpu * n:.1f} CPU-ms"
         )
     base = NumpyRenderer(cfg, sim)
     k = min(args.baseline_frames, args.frames)
@@ -275,8 +434,12 @@ def main() -> None:
                 "speedup_vs_baseline": round(fps_core / base_fps, 1),
                 "baseline_mean_abs_rgb_diff": round(float(diff), 3),
                 "baseline_mean_marker_diff_px": round(float(mdiff), 4),
+                "render_fps_per_core_full_pad": extra["full_pad"][0],
+                "acquisition_cpu_ms_one_core_full_pad": round(1e3 * n / extra["full_pad"][0], 2),
                 "render_fps_per_core_small_patch": extra["small_patch"][0],
                 "render_fps_per_core_no_contact": extra["no_contact"][0],
+                "render_fps_per_core_repeated_pose": extra["repeated_pose"][0],
+                **env_fig,
                 "cores": os.cpu_count(),
                 "load_average_1min": round(os.getloadavg()[0], 2),
             }

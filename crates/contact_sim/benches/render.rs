@@ -21,13 +21,15 @@ fn benches(c: &mut Criterion) {
     let mut s = r.scratch();
     let mut rgb = vec![0u8; r.frame_len()];
     let mut mk = vec![0f32; r.n_markers() * 2];
+    // Two poses 1 nm apart in turn: a repeated pose would reuse the scratch's geometry.
+    let two = [pose, Isometry3::translation(1e-9, 0.0, 0.0) * pose];
     c.bench_function("frame_640x480_cylinder_strip", |b| {
         let mut key = 0;
         b.iter(|| {
             key += 1;
             black_box(r.render_frame(
                 obj,
-                &pose,
+                &two[key as usize % 2],
                 &grasp,
                 key,
                 &mut s,

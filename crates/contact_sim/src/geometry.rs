@@ -308,20 +308,25 @@ pub fn rasterize_depth(
             let i_end = i_end_f as usize;
             let row = j * grid.nx;
             let y = grid.y0 + v * grid.cell;
+            // Branch-free (selects, so that it vectorises); indices through i32, whose
+            // conversion to f64 vectorises on x86-64 (the same values).
             let mut any = false;
-            for i in i_start..=i_end {
-                let z = a + b * i as f64 + c * v;
-                let gz = if grid.curvature > 0.0 {
-                    grid.gel_z(grid.x0 + i as f64 * grid.cell, y)
+            let dep = &mut depth[row + i_start..=row + i_end];
+            let sur = &mut surf_z[row + i_start..=row + i_end];
+            let curved = grid.curvature > 0.0;
+            for (t, (dp, sp)) in dep.iter_mut().zip(sur.iter_mut()).enumerate() {
+                let i = (i_start + t) as i32 as f64;
+                let z = a + b * i + c * v;
+                let gz = if curved {
+                    grid.gel_z(grid.x0 + i * grid.cell, y)
                 } else {
                     0.0
                 };
                 let d = (gz - z) as f32;
-                if d > depth[row + i] {
-                    depth[row + i] = d;
-                    surf_z[row + i] = z as f32;
-                    any = true;
-                }
+                let up = d > *dp;
+                *dp = if up { d } else { *dp };
+                *sp = if up { z as f32 } else { *sp };
+                any |= up;
             }
             if any {
                 bbox = Some(match bbox {
@@ -355,22 +360,36 @@ pub fn patch_stats(
     let Some(b) = bbox else {
         return PatchStats::default();
     };
-    let (mut n, mut sx, mut sy, mut sd, mut md) = (0usize, 0.0, 0.0, 0.0, 0.0f64);
+    // Branch-free. The index sums are integers (the same values as summing them in f64, which
+    // is exact below 2^53); the depth sum keeps its row-major order (adding 0.0 for cells
+    // outside the contact changes nothing), so the result is bit-identical to a plain loop.
+    let (mut n, mut sxi, mut syi, mut sd, mut md) = (0usize, 0usize, 0usize, 0.0f64, 0.0f64);
     for j in b.j0..=b.j1 {
-        for i in b.i0..=b.i1 {
-            let d = depth[j * grid.nx + i] as f64;
-            if d > 0.0 {
-                n += 1;
-                sx += i as f64;
-                sy += j as f64;
-                sd += d;
-                md = md.max(d);
-            }
+        let row = &depth[j * grid.nx + b.i0..j * grid.nx + b.i1 + 1];
+        let (mut rn, mut rx) = (0usize, 0usize);
+        for (t, &d) in row.iter().enumerate() {
+            let c = (d > 0.0) as usize;
+            rn += c;
+            rx += c * (b.i0 + t);
         }
+        for &d in row {
+            let d = d as f64;
+            sd += if d > 0.0 { d } else { 0.0 };
+        }
+        // Positive floats order as their bit patterns: an integer maximum (it vectorises) over
+        // the cells with d > 0 gives the same value as `max` in f64.
+        let mb = row
+            .iter()
+            .fold(0u32, |m, &d| m.max(d.to_bits() * (d > 0.0) as u32));
+        md = md.max(f32::from_bits(mb) as f64);
+        n += rn;
+        sxi += rx;
+        syi += rn * j;
     }
     if n == 0 {
         return PatchStats::default();
     }
+    let (sx, sy) = (sxi as f64, syi as f64);
     let ca = grid.cell * grid.cell;
     PatchStats {
         area: n as f64 * ca,

@@ -370,6 +370,13 @@ impl ObjectSpec {
     /// Procedural solid textures: no parametrisation of the surface is needed.
     #[inline(always)]
     pub fn texture_height(&self, p: [f64; 3]) -> f64 {
+        self.texture_height_memo(p, &mut HashMemo::default())
+    }
+
+    /// [`Self::texture_height`], reusing the last hash in `memo` when neighbouring points fall
+    /// in the same texture cell (texture cells span several depth cells). The same value.
+    #[inline(always)]
+    pub fn texture_height_memo(&self, p: [f64; 3], memo: &mut HashMemo) -> f64 {
         let a = self.texture_amplitude;
         let (x, y, z) = (p[0] * 1e3, p[1] * 1e3, p[2] * 1e3); // millimetres
         match self.texture {
@@ -388,10 +395,12 @@ impl ObjectSpec {
                 // Glyph-like blocks on a 0.8 mm grid in lines of text.
                 let line = fast_floor(z / 2.4);
                 let in_line = (z - line * 2.4) < 1.6;
+                if !in_line {
+                    return 0.0;
+                }
                 let col = fast_floor((x + y) / 0.8);
                 let row = fast_floor(z / 0.8);
-                let h = hash2(col as i64, row as i64 + 97 * line as i64);
-                if in_line && h > 0.45 {
+                if memo.get(col as i64, row as i64 + 97 * line as i64) > 0.45 {
                     a
                 } else {
                     0.0
@@ -399,14 +408,186 @@ impl ObjectSpec {
             }
             Texture::Cardboard => {
                 let flutes = 0.5 + 0.5 * wave((x + y) / 3.5);
-                let fibre = hash2(fast_floor(x * 4.0) as i64, fast_floor(z * 4.0) as i64);
+                let fibre = memo.get(fast_floor(x * 4.0) as i64, fast_floor(z * 4.0) as i64);
                 a * (0.7 * flutes + 0.3 * fibre)
             }
             Texture::Grain => {
-                let g = hash2(fast_floor((x + y) * 3.0) as i64, fast_floor(z * 3.0) as i64);
+                let g = memo.get(fast_floor((x + y) * 3.0) as i64, fast_floor(z * 3.0) as i64);
                 a * g
             }
         }
+    }
+}
+
+/// Work buffers of [`ObjectSpec::texture_row`] (one value per cell of a row).
+#[derive(Clone, Debug, Default)]
+pub struct TextureRow {
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    fade: Vec<f64>,
+}
+
+/// `floor(x)` for |x| < 2^51 without a libm call or an integer conversion, so that it
+/// vectorises: the same value as `x.floor()` and [`fast_floor`] there.
+#[inline(always)]
+fn floor_exact(x: f64) -> f64 {
+    const C: f64 = 4_503_599_627_370_496.0; // 2^52
+    let r = if x >= 0.0 { (x + C) - C } else { (x - C) + C };
+    if r > x {
+        r - 1.0
+    } else {
+        r
+    }
+}
+
+/// [`wave`] with [`floor_exact`] (the same value for |t| < 2^51).
+#[inline(always)]
+fn wave_v(t: f64) -> f64 {
+    let f = t - floor_exact(t);
+    let tri = 4.0 * (f - 0.5).abs() - 1.0;
+    tri * (1.5 - 0.5 * tri * tri)
+}
+
+impl ObjectSpec {
+    /// The texture term of one row of depth cells, written to `out`: for cell n with depth
+    /// `depth[n] > 0`, `texture_height(p) * gain * min(depth / fade, 1)` at the object-frame
+    /// point `p = (p0 + dx * n) + dz * surf[n]`, else 0. Bit-identical to calling
+    /// [`Self::texture_height`] per cell: a branch-free pass that vectorises computes every
+    /// floating-point term, a scalar pass only the hashes (reused along the row).
+    /// Coordinates beyond 2^51 texture periods (about 10^12 m) are outside its exact range.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn texture_row(
+        &self,
+        p0: [f64; 3],
+        dx: [f64; 3],
+        dz: [f64; 3],
+        depth: &[f32],
+        surf: &[f32],
+        gain: f64,
+        fade: f64,
+        buf: &mut TextureRow,
+        out: &mut [f32],
+    ) {
+        let n = out.len();
+        debug_assert!(depth.len() == n && surf.len() == n);
+        for v in [&mut buf.a, &mut buf.b, &mut buf.c, &mut buf.fade] {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+        let amp = self.texture_amplitude;
+        // Pass 1, branch-free: the point in millimetres, its float terms and the fade factor.
+        for (f, &d) in buf.fade.iter_mut().zip(depth) {
+            *f = (d as f64 / fade).min(1.0);
+        }
+        // One loop per texture (each vectorises); `body(x, y, z) -> (a, b, c)`.
+        #[inline(always)]
+        fn run(
+            p0: [f64; 3],
+            dx: [f64; 3],
+            dz: [f64; 3],
+            surf: &[f32],
+            buf: &mut TextureRow,
+            body: impl Fn(f64, f64, f64) -> (f64, f64, f64),
+        ) {
+            let n = surf.len();
+            let (a, b, c) = (&mut buf.a[..n], &mut buf.b[..n], &mut buf.c[..n]);
+            for k in 0..n {
+                // Through i32: converting usize to f64 does not vectorise on x86-64.
+                let (kf, sz) = (k as i32 as f64, surf[k] as f64);
+                let x = (p0[0] + dx[0] * kf + dz[0] * sz) * 1e3;
+                let y = (p0[1] + dx[1] * kf + dz[1] * sz) * 1e3;
+                let z = (p0[2] + dx[2] * kf + dz[2] * sz) * 1e3;
+                (a[k], b[k], c[k]) = body(x, y, z);
+            }
+        }
+        match self.texture {
+            Texture::Knurl => run(p0, dx, dz, surf, buf, |x, y, z| {
+                let s = x + y;
+                let u = wave_v((s + z) / 1.2);
+                let v = wave_v((s - z) / 1.2);
+                (amp * (0.5 + 0.25 * (u + v)).clamp(0.0, 1.0), 0.0, 0.0)
+            }),
+            Texture::Ribs => run(p0, dx, dz, surf, buf, |_, _, z| {
+                let c = wave_v(z / 1.5).max(0.0);
+                (amp * (c * c), 0.0, 0.0)
+            }),
+            // a: in a line of text (1) or not (0); b, c: the glyph cell.
+            Texture::Print => run(p0, dx, dz, surf, buf, |x, y, z| {
+                let line = floor_exact(z / 2.4);
+                (
+                    if (z - line * 2.4) < 1.6 { 1.0 } else { 0.0 },
+                    floor_exact((x + y) / 0.8),
+                    floor_exact(z / 0.8) + 97.0 * line,
+                )
+            }),
+            Texture::Cardboard => run(p0, dx, dz, surf, buf, |x, y, z| {
+                (
+                    0.5 + 0.5 * wave_v((x + y) / 3.5),
+                    floor_exact(x * 4.0),
+                    floor_exact(z * 4.0),
+                )
+            }),
+            Texture::Grain => run(p0, dx, dz, surf, buf, |x, y, z| {
+                (0.0, floor_exact((x + y) * 3.0), floor_exact(z * 3.0))
+            }),
+        }
+        // Pass 2: the hashes (scalar, memoised) and the masked product.
+        let mut memo = HashMemo::default();
+        for ((((o, &d), &a), (&b, &c)), &f) in out
+            .iter_mut()
+            .zip(depth)
+            .zip(&buf.a)
+            .zip(buf.b.iter().zip(&buf.c))
+            .zip(&buf.fade)
+        {
+            if d <= 0.0 {
+                *o = 0.0;
+                continue;
+            }
+            let h = match self.texture {
+                Texture::Knurl | Texture::Ribs => a,
+                Texture::Print => {
+                    if a > 0.0 && memo.get(b as i64, c as i64) > 0.45 {
+                        amp
+                    } else {
+                        0.0
+                    }
+                }
+                Texture::Cardboard => amp * (0.7 * a + 0.3 * memo.get(b as i64, c as i64)),
+                Texture::Grain => amp * memo.get(b as i64, c as i64),
+            };
+            *o = (h * gain * f) as f32;
+        }
+    }
+}
+
+/// The last `hash2` computed: its arguments and value.
+#[derive(Clone, Copy, Debug)]
+pub struct HashMemo {
+    key: (i64, i64),
+    value: f64,
+}
+
+impl Default for HashMemo {
+    fn default() -> Self {
+        HashMemo {
+            key: (i64::MIN, i64::MIN),
+            value: hash2(i64::MIN, i64::MIN),
+        }
+    }
+}
+
+impl HashMemo {
+    /// `hash2(a, b)`, from the memo when the arguments are the last ones.
+    #[inline(always)]
+    pub fn get(&mut self, a: i64, b: i64) -> f64 {
+        if self.key != (a, b) {
+            self.key = (a, b);
+            self.value = hash2(a, b);
+        }
+        self.value
     }
 }
 
@@ -443,6 +624,94 @@ pub fn hash2(a: i64, b: i64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_exact_is_floor() {
+        let mut xs = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.5, -2.5, 1e-300, -1e-300];
+        xs.extend([
+            1e15 + 0.5,
+            -1e15 - 0.5,
+            2f64.powi(51) - 1.0,
+            -(2f64.powi(51) - 1.0),
+        ]);
+        for k in -2000..2000 {
+            let x = k as f64 * 0.37 + 1e-3 * (k % 7) as f64;
+            xs.push(x);
+            if x != 0.0 {
+                // The neighbouring floats (toward and away from zero).
+                xs.extend([
+                    f64::from_bits(x.to_bits() + 1),
+                    f64::from_bits(x.to_bits() - 1),
+                ]);
+            }
+        }
+        for x in xs {
+            assert_eq!(floor_exact(x), x.floor(), "{x}");
+            assert_eq!(floor_exact(x), fast_floor(x), "{x}");
+            assert_eq!(wave_v(x), wave(x), "{x}");
+        }
+    }
+
+    #[test]
+    fn texture_row_is_texture_height_per_cell() {
+        // Every texture, a tilted row through the object, some cells outside the contact; far
+        // from the origin too (10^7 m).
+        for (spec, far) in catalogue()
+            .into_iter()
+            .flat_map(|s| [(s.clone(), false), (s, true)])
+        {
+            let n = 97;
+            let (mut p0, dx, dz) = (
+                [0.0031, -0.0127, 0.0214],
+                [1.5e-4, 2e-5, -3e-5],
+                [0.1, 0.3, 0.95],
+            );
+            if far {
+                p0 = [1.0e7, -3.0e6, 2.5e6];
+            }
+            let depth: Vec<f32> = (0..n)
+                .map(|k| {
+                    if k % 11 == 3 {
+                        0.0
+                    } else {
+                        1e-6 * (k as f32 + 1.0)
+                    }
+                })
+                .collect();
+            let surf: Vec<f32> = (0..n).map(|k| -1e-5 * k as f32).collect();
+            let (gain, fade) = (1.3, 5e-5);
+            let mut out = vec![f32::NAN; n];
+            spec.texture_row(
+                p0,
+                dx,
+                dz,
+                &depth,
+                &surf,
+                gain,
+                fade,
+                &mut TextureRow::default(),
+                &mut out,
+            );
+            let mut nonzero = 0;
+            for k in 0..n {
+                let (kf, sz) = (k as f64, surf[k] as f64);
+                let p = [
+                    p0[0] + dx[0] * kf + dz[0] * sz,
+                    p0[1] + dx[1] * kf + dz[1] * sz,
+                    p0[2] + dx[2] * kf + dz[2] * sz,
+                ];
+                let d = depth[k] as f64;
+                let want = if d > 0.0 {
+                    (spec.texture_height(p) * gain * (d / fade).min(1.0)) as f32
+                } else {
+                    0.0
+                };
+                assert_eq!(out[k].to_bits(), want.to_bits(), "{} cell {k}", spec.name);
+                nonzero += (want != 0.0) as usize;
+            }
+            assert!(nonzero > 10, "{}: {nonzero}", spec.name);
+        }
+    }
 
     fn polygon_area(p: &[[f64; 2]]) -> f64 {
         let n = p.len();

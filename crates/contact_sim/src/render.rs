@@ -12,10 +12,12 @@ use rayon::prelude::*;
 
 use crate::config::{ConfigError, MarkerStyle, SensorConfig};
 use crate::geometry::{patch_stats, rasterize_depth, CellBox, ObjectModel, PadGrid, Pose};
-use crate::objects::{catalogue, UnknownObject};
+use crate::objects::{catalogue, TextureRow, UnknownObject};
 use crate::shear::{bilinear_f32, bilinear_vec, coulomb, Motion, ShearGrids};
 
 const PHASES: usize = 16;
+/// Rows per band of the frame's final pass (a band, 61 KB at 640 px, stays in cache).
+const BAND: usize = 32;
 const NOISE_ROWS: usize = 97;
 const NOISE_SHIFT: usize = 61;
 /// Horizontal weights (eighths) of the 4 pixel columns between two cell centres for
@@ -48,8 +50,33 @@ pub struct FrameOut<'a> {
     pub shear: Option<&'a mut [f32]>,
 }
 
-/// Reusable per-thread buffers.
+/// What a frame's geometry depends on: the renderer, the object, the pose and the grasp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct FrameKey {
+    renderer: u64,
+    object: usize,
+    pose: Pose,
+    grasp: Pose,
+}
+
+/// The scratch's last frame: its key, patch box and statistics (its depth, shear grids,
+/// marker positions and shading change are still in the scratch).
+#[derive(Clone, Copy, Debug)]
+struct LastFrame {
+    key: FrameKey,
+    bbox: Option<CellBox>,
+    stats: FrameStats,
+}
+
+/// Distinct ids of renderers (a scratch's cached frame belongs to one).
+static RENDERER_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Reusable per-thread buffers. They also remember the last frame rendered with them, so that a
+/// frame with the same pose as the previous one only redraws the noise and markers.
 pub struct Scratch {
+    last: Option<LastFrame>,
+    emit_simd: bool,
+    pos: Vec<[f64; 2]>,
     depth: Vec<f32>,
     surf: Vec<f32>,
     rdepth: Vec<f32>,
@@ -68,6 +95,7 @@ pub struct Scratch {
     dc1: Vec<f32>,
     dc2: Vec<f32>,
     runs: Vec<(u32, u32, u32)>,
+    texrow: TextureRow,
     shear: ShearGrids,
 }
 
@@ -85,9 +113,8 @@ pub struct Renderer {
     light_soa: [Vec<f32>; 3],
     light_dirs: [[f64; 3]; 3],
     light_rgb: [[f64; 3]; 3],
-    /// Noise tile split into its positive and negative parts (saturating u8 arithmetic).
-    noise_pos: Vec<u8>,
-    noise_neg: Vec<u8>,
+    /// Noise tile (signed levels), added with saturation.
+    noise: Vec<i8>,
     noise_stride: usize,
     /// Marker sprites: per image byte, the factor (g + 1) / 256; per sprite row, the span of
     /// columns the marker touches.
@@ -101,6 +128,7 @@ pub struct Renderer {
     /// Normalised Gaussian taps of the gel smoothing (shading grid cells).
     blur: Vec<f32>,
     seed: u64,
+    id: u64,
 }
 
 #[inline]
@@ -112,12 +140,119 @@ fn splitmix(mut x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// `dst = src + pos - neg`, saturating (u8): the background plus its noise.
+/// `clamp(src + noise, 0, 255)`: the background plus its noise. Biased by 128 into i8, one
+/// saturating signed add (a single instruction per 32 pixels when vectorised).
 #[inline(always)]
-fn noisy_copy(dst: &mut [u8], src: &[u8], pos: &[u8], neg: &[u8]) {
-    for (((d, &s), &p), &n) in dst.iter_mut().zip(src).zip(pos).zip(neg) {
-        *d = s.saturating_add(p).saturating_sub(n);
+fn noisy_add(s: u8, n: i8) -> u8 {
+    (((s ^ 0x80) as i8).saturating_add(n) as u8) ^ 0x80
+}
+
+#[inline(always)]
+fn noisy_copy(dst: &mut [u8], src: &[u8], noise: &[i8]) {
+    for ((d, &s), &n) in dst.iter_mut().zip(src).zip(noise) {
+        *d = noisy_add(s, n);
     }
+}
+
+/// The horizontal expansion of `runs` full runs (grid_step 4) of one cell row: run q reads
+/// the 3 + 3 values of cells q and q + 1 at `delta[3 q..]` and writes the 12 values
+/// `(a * wa + b * wb + 4) >> 3` of its 4 pixel columns at `out[12 q..]` (weights 1, 3, 5, 7
+/// eighths), the same i16 arithmetic as the scalar loop. Each run is one 16-lane store
+/// (the 4 extra lanes are overwritten by the next run or fall in the slack).
+///
+/// Safety: the CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn expand_full_runs_avx2(delta: &[i16], runs: usize, out: &mut [i16]) {
+    use std::arch::x86_64::*;
+    if runs == 0 {
+        return;
+    }
+    // Bounds of the unaligned 8-lane loads and 16-lane stores.
+    assert!(delta.len() >= 3 * (runs - 1) + 8 && out.len() >= 12 * (runs - 1) + 16);
+    // Byte shuffles (within each 128-bit half): lane q takes a[q % 3] (or b[q % 3]) for
+    // q < 12, zero above.
+    let sel = |off: i8| {
+        let mut m = [-1i8; 32];
+        for q in 0..12 {
+            let src = off + (q % 3) as i8;
+            let pos = if q < 8 { 2 * q } else { 16 + 2 * (q - 8) };
+            m[pos] = 2 * src;
+            m[pos + 1] = 2 * src + 1;
+        }
+        m
+    };
+    let (ma, mb) = (sel(0), sel(3));
+    let ma = _mm256_loadu_si256(ma.as_ptr() as *const __m256i);
+    let mb = _mm256_loadu_si256(mb.as_ptr() as *const __m256i);
+    let mut wa = [0i16; 16];
+    let mut wb = [0i16; 16];
+    wa[..12].copy_from_slice(&FULL_WA);
+    wb[..12].copy_from_slice(&FULL_WB);
+    let wa = _mm256_loadu_si256(wa.as_ptr() as *const __m256i);
+    let wb = _mm256_loadu_si256(wb.as_ptr() as *const __m256i);
+    let four = _mm256_set1_epi16(4);
+    let (src, dst) = (delta.as_ptr(), out.as_mut_ptr());
+    for q in 0..runs {
+        let v = _mm_loadu_si128(src.add(3 * q) as *const __m128i);
+        let vv = _mm256_broadcastsi128_si256(v);
+        let x = _mm256_mullo_epi16(_mm256_shuffle_epi8(vv, ma), wa);
+        let y = _mm256_mullo_epi16(_mm256_shuffle_epi8(vv, mb), wb);
+        let r = _mm256_srai_epi16(_mm256_add_epi16(_mm256_add_epi16(x, y), four), 3);
+        _mm256_storeu_si256(dst.add(12 * q) as *mut __m256i, r);
+    }
+}
+
+/// The fused pixel pass over whole 32-byte blocks of a patch row:
+/// `d = clamp(clamp(bg + noise) + ((a * wa + b * wb + 32) >> 6), 0, 255)`, the same integer
+/// arithmetic as the scalar loop (no intermediate overflows i16). Returns the number of bytes
+/// written (a multiple of 32); the caller does the rest.
+///
+/// Safety: the CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn blend_row_avx2(
+    dst: &mut [u8],
+    src: &[u8],
+    nz: &[i8],
+    ra: &[i16],
+    rb: &[i16],
+    wa: i16,
+    wb: i16,
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = dst
+        .len()
+        .min(src.len())
+        .min(nz.len())
+        .min(ra.len())
+        .min(rb.len())
+        / 32
+        * 32;
+    let (vwa, vwb) = (_mm256_set1_epi16(wa), _mm256_set1_epi16(wb));
+    let (bias, round) = (_mm256_set1_epi8(-128), _mm256_set1_epi16(32));
+    let mut k = 0;
+    while k < n {
+        let bg = _mm256_loadu_si256(src.as_ptr().add(k) as *const __m256i);
+        let no = _mm256_loadu_si256(nz.as_ptr().add(k) as *const __m256i);
+        // clamp(bg + noise, 0, 255): biased into i8, one saturating add, unbiased.
+        let base = _mm256_xor_si256(_mm256_adds_epi8(_mm256_xor_si256(bg, bias), no), bias);
+        let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(base));
+        let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256(base, 1));
+        let blend = |off: usize| {
+            let a = _mm256_loadu_si256(ra.as_ptr().add(k + off) as *const __m256i);
+            let b = _mm256_loadu_si256(rb.as_ptr().add(k + off) as *const __m256i);
+            let t = _mm256_add_epi16(_mm256_mullo_epi16(a, vwa), _mm256_mullo_epi16(b, vwb));
+            _mm256_srai_epi16(_mm256_add_epi16(t, round), 6)
+        };
+        let lo = _mm256_add_epi16(lo, blend(0));
+        let hi = _mm256_add_epi16(hi, blend(16));
+        // Saturating pack to u8 (= the clamp), lanes back in order.
+        let packed = _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
+        _mm256_storeu_si256(dst.as_mut_ptr().add(k) as *mut __m256i, packed);
+        k += 32;
+    }
+    n
 }
 
 impl Renderer {
@@ -278,8 +413,7 @@ impl Renderer {
             light_soa,
             light_dirs,
             light_rgb,
-            noise_pos: noise.iter().map(|&v| v.max(0) as u8).collect(),
-            noise_neg: noise.iter().map(|&v| (-(v.min(0) as i16)) as u8).collect(),
+            noise,
             noise_stride,
             sprite_bytes,
             sprite_spans,
@@ -290,6 +424,7 @@ impl Renderer {
             models,
             blur,
             seed,
+            id: RENDERER_IDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         })
     }
 
@@ -321,6 +456,9 @@ impl Renderer {
     pub fn scratch(&self) -> Scratch {
         let n = self.grid.nx * self.grid.ny;
         Scratch {
+            last: None,
+            emit_simd: false,
+            pos: Vec::with_capacity(self.ref_markers.len()),
             depth: vec![0.0; n],
             surf: vec![0.0; n],
             rdepth: vec![0.0; n],
@@ -328,7 +466,8 @@ impl Renderer {
             pad: Vec::with_capacity(self.grid.nx + 64),
             acc: Vec::with_capacity(self.grid.nx),
             tmp: vec![0.0; n],
-            delta: vec![0; n * 3],
+            // Slack for the 8-lane loads of the SIMD expansion.
+            delta: vec![0; n * 3 + 8],
             row_a: Vec::with_capacity(self.cfg.image_width * 3),
             row_b: Vec::with_capacity(self.cfg.image_width * 3),
             col_i: Vec::with_capacity(self.cfg.image_width),
@@ -339,6 +478,7 @@ impl Renderer {
             dc1: Vec::with_capacity(self.grid.nx),
             dc2: Vec::with_capacity(self.grid.nx),
             runs: Vec::with_capacity(self.grid.nx + 2),
+            texrow: TextureRow::default(),
             shear: ShearGrids::new(&self.sgrid, &self.cfg),
         }
     }
@@ -383,15 +523,19 @@ impl Renderer {
         }
         let nr = (y + oy) % NOISE_ROWS;
         let start = nr * self.noise_stride + ox;
-        let pos = &self.noise_pos[start..start + rowlen];
-        let neg = &self.noise_neg[start..start + rowlen];
-        noisy_copy(dst, src, pos, neg);
+        noisy_copy(dst, src, &self.noise[start..start + rowlen]);
     }
 
     #[doc(hidden)]
     #[inline(always)]
     pub fn draw_markers(&self, pos: &[[f64; 2]], rgb: &mut [u8]) {
-        let (w, h) = (self.cfg.image_width as i64, self.cfg.image_height as i64);
+        self.draw_markers_rows(pos, rgb, 0, self.cfg.image_height - 1);
+    }
+
+    /// [`Self::draw_markers`] restricted to image rows `ya..=yb`.
+    #[inline(always)]
+    fn draw_markers_rows(&self, pos: &[[f64; 2]], rgb: &mut [u8], ya: usize, yb: usize) {
+        let w = self.cfg.image_width as i64;
         let (sw, sh) = (self.sprite_w, self.sprite_h);
         for p in pos {
             if !(p[0].is_finite() && p[1].is_finite()) {
@@ -409,7 +553,7 @@ impl Renderer {
                 by += 1.0;
             }
             let (x0, y0) = (bx as i64 - self.sprite_hx, by as i64 - self.sprite_hy);
-            if x0 >= w || y0 >= h || x0 + sw as i64 <= 0 || y0 + sh as i64 <= 0 {
+            if x0 >= w || y0 > yb as i64 || x0 + sw as i64 <= 0 || y0 + sh as i64 <= ya as i64 {
                 continue;
             }
             let phase = ky * PHASES + kx;
@@ -420,7 +564,7 @@ impl Renderer {
             for (sy, &(a, b)) in spans.iter().enumerate() {
                 let y = y0 + sy as i64;
                 let (cs, ce) = ((a as usize).max(sx0), (b as usize).min(sx1));
-                if y < 0 || y >= h || cs >= ce {
+                if y < ya as i64 || y > yb as i64 || cs >= ce {
                     continue;
                 }
                 let row = &sprite[(sy * sw + cs) * 3..(sy * sw + ce) * 3];
@@ -482,75 +626,56 @@ impl Renderer {
     ) -> FrameStats {
         let cfg = &self.cfg;
         let model = &self.models[object];
-        let (grid, sgrid) = (&self.grid, &self.sgrid);
+        let sgrid = &self.sgrid;
         let mpp = cfg.metres_per_pixel();
-        s.depth.iter_mut().for_each(|v| *v = 0.0);
-        let bbox = rasterize_depth(model, pose, grid, &mut s.depth, &mut s.surf);
-        let ps = patch_stats(&s.depth, grid, bbox, cfg);
-        let motion = Motion::new(pose, grasp);
-        let limit_k = cfg.friction * cfg.stiffness_ratio;
-        let mut stats = FrameStats {
-            contact: ps.area > 0.0,
-            area: ps.area,
-            centroid: ps.centroid,
-            max_depth: ps.max_depth,
-            normal_force: ps.normal_force,
-            ..Default::default()
+        // The same object, pose and grasp as the scratch's last frame (of this renderer): the
+        // geometry, shear, markers and shading change are reused; only the noise is new.
+        let key = FrameKey {
+            renderer: self.id,
+            object,
+            pose: *pose,
+            grasp: *grasp,
         };
-        // Stick/slip over the contact cells.
-        if let Some(b) = bbox {
-            let (mut n, mut slipping) = (0usize, 0usize);
-            for j in b.j0..=b.j1 {
-                for i in b.i0..=b.i1 {
-                    let d = s.depth[j * grid.nx + i] as f64;
-                    if d > 0.0 {
-                        n += 1;
-                        let (x, y) = grid.cell_centre(i, j);
-                        let u = motion.at(x, y);
-                        if u[0] * u[0] + u[1] * u[1] > (limit_k * d).powi(2) {
-                            slipping += 1;
-                        }
-                    }
-                }
+        let (hit, bbox, stats, motion) = match s.last {
+            Some(l) if l.key == key => (true, l.bbox, l.stats, Motion::new(pose, grasp)),
+            _ => {
+                s.last = None;
+                let (bbox, stats, motion) = self.frame_geometry(model, pose, grasp, s);
+                s.last = Some(LastFrame { key, bbox, stats });
+                (false, bbox, stats, motion)
             }
-            if n > 0 {
-                stats.slip_fraction = slipping as f64 / n as f64;
-                stats.slip = stats.slip_fraction > cfg.slip_area_fraction;
-            }
-            s.shear.compute(&s.depth, grid, sgrid, b, &motion, cfg);
-        } else {
-            s.shear.clear();
-        }
-        // Markers.
-        let mut pos = Vec::with_capacity(self.ref_markers.len());
-        for (k, p) in self.ref_markers.iter().enumerate() {
-            let u = if bbox.is_some() {
-                self.displacement_at(s, &motion, p[0], p[1])
-            } else {
-                [0.0; 2]
-            };
-            let px = [
-                self.ref_markers_px[k][0] as f64 + u[0] / mpp,
-                self.ref_markers_px[k][1] as f64 + u[1] / mpp,
-            ];
-            out.markers[2 * k] = px[0] as f32;
-            out.markers[2 * k + 1] = px[1] as f32;
-            pos.push(px);
+        };
+        for (k, p) in s.pos.iter().enumerate() {
+            out.markers[2 * k] = p[0] as f32;
+            out.markers[2 * k + 1] = p[1] as f32;
         }
         // Image.
         // Background and noise, fused with the patch's shading on the rows it covers.
+        // In bands of BAND rows: background and noise, fused with the patch's shading on the
+        // rows it covers, then the markers' sprite rows in the band, while the band is still
+        // in cache. Markers are stamped in index order within each band, so every pixel sees
+        // the same sequence of operations as in one pass over the frame.
         let (oy, ox) = self.noise_offsets(frame_key);
-        let done = match bbox {
-            Some(b) => self.shade_patch(model, pose, b, s, (oy, ox), out.rgb),
-            None => None,
-        };
-        let rowlen = cfg.image_width * 3;
-        for (y, dst) in out.rgb.chunks_exact_mut(rowlen).enumerate() {
-            if !done.is_some_and(|(y0, y1)| y >= y0 && y <= y1) {
-                self.background_row(oy, ox, y, dst);
-            }
+        let grid = &self.grid;
+        let region = bbox.map(|b| b.grow(self.blur.len() / 2 + 3, grid.nx, grid.ny));
+        if let (Some(r), false) = (region, hit) {
+            // (On a hit the scratch holds this frame's shading change already.)
+            self.shading_change(model, pose, r, s);
         }
-        self.draw_markers(&pos, out.rgb);
+        let (rowlen, h) = (cfg.image_width * 3, cfg.image_height);
+        let mut cur_j = None;
+        for ya in (0..h).step_by(BAND) {
+            let yb = (ya + BAND).min(h) - 1;
+            let done = region.and_then(|r| {
+                self.emit_patch(r, s, (oy, ox), out.rgb, (ya, yb), &mut cur_j, ya == 0)
+            });
+            for y in ya..=yb {
+                if !done.is_some_and(|(y0, y1)| y >= y0 && y <= y1) {
+                    self.background_row(oy, ox, y, &mut out.rgb[y * rowlen..(y + 1) * rowlen]);
+                }
+            }
+            self.draw_markers_rows(&s.pos, out.rgb, ya, yb);
+        }
         // Ground truth fields.
         if let Some(d) = out.depth {
             d.copy_from_slice(&s.depth);
@@ -578,6 +703,77 @@ impl Renderer {
         stats
     }
 
+    /// Depth, patch statistics, stick/slip, shear grids and marker positions (`s.pos`) of a
+    /// frame, into the scratch.
+    #[inline(always)]
+    fn frame_geometry(
+        &self,
+        model: &ObjectModel,
+        pose: &Pose,
+        grasp: &Pose,
+        s: &mut Scratch,
+    ) -> (Option<CellBox>, FrameStats, Motion) {
+        let cfg = &self.cfg;
+        let (grid, sgrid) = (&self.grid, &self.sgrid);
+        let mpp = cfg.metres_per_pixel();
+        s.depth.iter_mut().for_each(|v| *v = 0.0);
+        let bbox = rasterize_depth(model, pose, grid, &mut s.depth, &mut s.surf);
+        let ps = patch_stats(&s.depth, grid, bbox, cfg);
+        let motion = Motion::new(pose, grasp);
+        let limit_k = cfg.friction * cfg.stiffness_ratio;
+        let mut stats = FrameStats {
+            contact: ps.area > 0.0,
+            area: ps.area,
+            centroid: ps.centroid,
+            max_depth: ps.max_depth,
+            normal_force: ps.normal_force,
+            ..Default::default()
+        };
+        // Stick/slip over the contact cells.
+        if let Some(b) = bbox {
+            // Branch-free counts (they vectorise); the same test per cell as a plain loop.
+            let (mut n, mut slipping) = (0usize, 0usize);
+            for j in b.j0..=b.j1 {
+                let row = &s.depth[j * grid.nx + b.i0..j * grid.nx + b.i1 + 1];
+                let y = grid.y0 + j as f64 * grid.cell;
+                for (t, &d) in row.iter().enumerate() {
+                    let d = d as f64;
+                    // The cell centre (as `cell_centre`, through i32 so that it vectorises).
+                    let x = grid.x0 + (b.i0 + t) as i32 as f64 * grid.cell;
+                    let u = motion.at(x, y);
+                    let lim = limit_k * d;
+                    let inside = d > 0.0;
+                    n += inside as usize;
+                    slipping += (inside && u[0] * u[0] + u[1] * u[1] > lim * lim) as usize;
+                }
+            }
+            if n > 0 {
+                stats.slip_fraction = slipping as f64 / n as f64;
+                stats.slip = stats.slip_fraction > cfg.slip_area_fraction;
+            }
+            s.shear.compute(&s.depth, grid, sgrid, b, &motion, cfg);
+        } else {
+            s.shear.clear();
+        }
+        // Markers.
+        let mut pos = std::mem::take(&mut s.pos);
+        pos.clear();
+        for (k, p) in self.ref_markers.iter().enumerate() {
+            let u = if bbox.is_some() {
+                self.displacement_at(s, &motion, p[0], p[1])
+            } else {
+                [0.0; 2]
+            };
+            let px = [
+                self.ref_markers_px[k][0] as f64 + u[0] / mpp,
+                self.ref_markers_px[k][1] as f64 + u[1] / mpp,
+            ];
+            pos.push(px);
+        }
+        s.pos = pos;
+        (bbox, stats, motion)
+    }
+
     /// Gel displacement (m) at pad point (x, y) for the frame whose grids are in `s`.
     #[inline(always)]
     fn displacement_at(&self, s: &Scratch, motion: &Motion, x: f64, y: f64) -> [f64; 2] {
@@ -595,22 +791,13 @@ impl Renderer {
         [base[0] + dil[0], base[1] + dil[1]]
     }
 
-    /// Re-shades the patch's bounding box: texture, gel smoothing, normals, three lights.
+    /// Fills `s.delta` over region `r`: texture, gel smoothing, normals, three lights.
     #[allow(clippy::needless_range_loop)] // index loops over the 3 lights x 3 channels
     #[inline(always)]
-    fn shade_patch(
-        &self,
-        model: &ObjectModel,
-        pose: &Pose,
-        b: CellBox,
-        s: &mut Scratch,
-        noise: (usize, usize),
-        rgb: &mut [u8],
-    ) -> Option<(usize, usize)> {
+    fn shading_change(&self, model: &ObjectModel, pose: &Pose, r: CellBox, s: &mut Scratch) {
         let cfg = &self.cfg;
         let grid = &self.grid;
         let nx = grid.nx;
-        let r = b.grow(self.blur.len() / 2 + 3, grid.nx, grid.ny);
         let inv = pose.inverse();
         let tex_gain = cfg.texture_gain;
         let fade = 5e-5;
@@ -623,18 +810,24 @@ impl Renderer {
         for j in r.j0..=r.j1 {
             let (x0, y) = grid.cell_centre(r.i0, j);
             let row0 = m * nalgebra::Vector3::new(x0, y, 0.0) + tv;
-            for i in r.i0..=r.i1 {
-                let k = j * nx + i;
-                let d = s.depth[k] as f64;
-                s.rdepth[k] = d as f32;
-                s.tex[k] = if d > 0.0 && tex_gain > 0.0 {
-                    let p = row0 + cx * (i - r.i0) as f64 + cz * s.surf[k] as f64;
-                    (model.spec.texture_height([p.x, p.y, p.z]) * tex_gain * (d / fade).min(1.0))
-                        as f32
-                } else {
-                    0.0
-                };
+            let (a, b) = (j * nx + r.i0, j * nx + r.i1 + 1);
+            s.rdepth[a..b].copy_from_slice(&s.depth[a..b]);
+            let tex = &mut s.tex[a..b];
+            if tex_gain <= 0.0 {
+                tex.iter_mut().for_each(|t| *t = 0.0);
+                continue;
             }
+            model.spec.texture_row(
+                [row0.x, row0.y, row0.z],
+                [cx.x, cx.y, cx.z],
+                [cz.x, cz.y, cz.z],
+                &s.depth[a..b],
+                &s.surf[a..b],
+                tex_gain,
+                fade,
+                &mut s.texrow,
+                tex,
+            );
         }
         let kr = self.blur.len() / 2;
         let w_reg = r.i1 + 1 - r.i0;
@@ -766,14 +959,14 @@ impl Renderer {
                 o[2] = if flat { 0 } else { c as i16 };
             }
         }
-        // Bilinear interpolation to pixels, added to the noisy background.
-        let step = cfg.grid_step as f64;
+    }
+
+    /// The pixel columns of region `r` (`px0..=px1`): each column's cell and horizontal weight,
+    /// the runs of columns between the same two cells, and whether the SIMD path applies.
+    #[inline(always)]
+    fn emit_setup(&self, r: CellBox, s: &mut Scratch, px0: usize, px1: usize) {
+        let step = self.cfg.grid_step as f64;
         let off = (step - 1.0) / 2.0;
-        let w = cfg.image_width;
-        let py0 = (r.j0 as f64 * step + off).ceil() as usize;
-        let py1 = (r.j1 as f64 * step + off).floor() as usize;
-        let px0 = (r.i0 as f64 * step + off).ceil() as usize;
-        let px1 = (r.i1 as f64 * step + off).floor() as usize;
         s.col_i.clear();
         s.col_f.clear();
         for x in px0..=px1 {
@@ -784,7 +977,6 @@ impl Renderer {
             s.col_f
                 .push(((u - i as f64).clamp(0.0, 1.0) * 8.0).round() as i16);
         }
-        let npx = (px1 + 1 - px0) * 3;
         // Runs of pixel columns between the same two cell centres: (cell, first column, count).
         s.runs.clear();
         for (t, &i) in s.col_i.iter().enumerate() {
@@ -793,13 +985,64 @@ impl Renderer {
                 _ => s.runs.push((i, t as u32, 1)),
             }
         }
+        // grid_step 4: every run is the full one (4 columns, weights 1, 3, 5, 7 eighths) and
+        // run q covers output values 12 q .. 12 q + 12 from cells i0 + q and i0 + q + 1.
+        let all_full = s.runs.iter().enumerate().all(|(q, &(i, t0, n))| {
+            n == 4
+                && t0 as usize == 4 * q
+                && i as usize == s.runs[0].0 as usize + q
+                && s.col_f[t0 as usize..t0 as usize + 4] == FULL_RUN
+        });
+        #[cfg(target_arch = "x86_64")]
+        let simd = all_full && std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let simd = false;
+        s.emit_simd = simd;
+    }
+
+    /// Bilinear interpolation of `s.delta` to the pixels of region `r`, added to the noisy
+    /// background; returns the rows written.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn emit_patch(
+        &self,
+        r: CellBox,
+        s: &mut Scratch,
+        noise: (usize, usize),
+        rgb: &mut [u8],
+        rows: (usize, usize),
+        cur_j: &mut Option<usize>,
+        setup: bool,
+    ) -> Option<(usize, usize)> {
+        let cfg = &self.cfg;
+        let nx = self.grid.nx;
+        let step = cfg.grid_step as f64;
+        let off = (step - 1.0) / 2.0;
+        let w = cfg.image_width;
+        let py0 = (r.j0 as f64 * step + off).ceil() as usize;
+        let py1 = (r.j1 as f64 * step + off).floor() as usize;
+        let px0 = (r.i0 as f64 * step + off).ceil() as usize;
+        let px1 = (r.i1 as f64 * step + off).floor() as usize;
+        let npx = (px1 + 1 - px0) * 3;
+        if setup {
+            self.emit_setup(r, s, px0, px1);
+        }
+        let simd = s.emit_simd;
         // Horizontal interpolation of one cell row into a pixel row buffer (1/8 levels).
         let expand = |j: usize,
                       out: &mut Vec<i16>,
                       delta: &[i16],
                       runs: &[(u32, u32, u32)],
                       col_f: &[i16]| {
-            out.resize(npx, 0);
+            // Slack for the 16-lane stores of the SIMD path.
+            out.resize(npx + 16, 0);
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                let k0 = (j * nx + runs[0].0 as usize) * 3;
+                // SAFETY: AVX2 was detected (`emit_setup`); the kernel checks its bounds.
+                unsafe { expand_full_runs_avx2(&delta[k0..], runs.len(), out) };
+                return;
+            }
             for &(i, t0, n) in runs {
                 let k = (j * nx + i as usize) * 3;
                 let ab: &[i16; 6] = delta[k..k + 6].try_into().unwrap();
@@ -824,40 +1067,46 @@ impl Renderer {
         let (oy, ox) = noise;
         let rowlen = w * 3;
         let (c0, c1) = (px0 * 3, px0 * 3 + npx);
-        let mut cur_j: Option<usize> = None;
-        for py in py0..=py1 {
+        for py in py0.max(rows.0)..=py1.min(rows.1) {
             let v = (py as f64 - off) / step;
             let j = (v.floor() as usize).min(r.j1.saturating_sub(1)).max(r.j0);
             // Vertical weight in eighths (exact for grid_step 4 and 8).
             let wb = ((v - j as f64).clamp(0.0, 1.0) * 8.0).round() as i16;
             let wa = 8 - wb;
-            if cur_j != Some(j) {
+            if *cur_j != Some(j) {
                 if cur_j.map(|c| c + 1) == Some(j) {
                     std::mem::swap(&mut s.row_a, &mut s.row_b);
                 } else {
                     expand(j, &mut s.row_a, &s.delta, &s.runs, &s.col_f);
                 }
                 expand(j + 1, &mut s.row_b, &s.delta, &s.runs, &s.col_f);
-                cur_j = Some(j);
+                *cur_j = Some(j);
             }
-            // Background plus noise (saturating u8), then plus the blended shading change
+            // Background plus noise (saturating), then plus the blended shading change
             // (a, b in 1/8 levels, weights in 1/8: the blend is in 1/64 levels), in one pass.
             let dst = &mut rgb[py * rowlen..(py + 1) * rowlen];
             let src = &self.background[py * rowlen..(py + 1) * rowlen];
             let nstart = ((py + oy) % NOISE_ROWS) * self.noise_stride + ox;
-            let pos = &self.noise_pos[nstart..nstart + rowlen];
-            let neg = &self.noise_neg[nstart..nstart + rowlen];
-            noisy_copy(&mut dst[..c0], &src[..c0], &pos[..c0], &neg[..c0]);
-            noisy_copy(&mut dst[c1..], &src[c1..], &pos[c1..], &neg[c1..]);
-            for (((((d, &bg), &p), &n), &a), &b) in dst[c0..c1]
+            let nz = &self.noise[nstart..nstart + rowlen];
+            noisy_copy(&mut dst[..c0], &src[..c0], &nz[..c0]);
+            noisy_copy(&mut dst[c1..], &src[c1..], &nz[c1..]);
+            let (dst, src, nz) = (&mut dst[c0..c1], &src[c0..c1], &nz[c0..c1]);
+            let (ra, rb) = (&s.row_a[..npx], &s.row_b[..npx]);
+            #[allow(unused_mut)]
+            let mut done = 0;
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                // SAFETY: AVX2 was detected above.
+                done = unsafe { blend_row_avx2(dst, src, nz, ra, rb, wa, wb) };
+            }
+            for ((((d, &bg), &n), &a), &b) in dst[done..]
                 .iter_mut()
-                .zip(&src[c0..c1])
-                .zip(&pos[c0..c1])
-                .zip(&neg[c0..c1])
-                .zip(&s.row_a[..npx])
-                .zip(&s.row_b[..npx])
+                .zip(&src[done..])
+                .zip(&nz[done..])
+                .zip(&ra[done..])
+                .zip(&rb[done..])
             {
-                let base = bg.saturating_add(p).saturating_sub(n) as i16;
+                let base = noisy_add(bg, n) as i16;
                 let t = (a * wa + b * wb + 32) >> 6;
                 *d = (base + t).clamp(0, 255) as u8;
             }
@@ -881,6 +1130,12 @@ impl Renderer {
         let n_pads = grasps.len().max(1);
         assert_eq!(poses.len(), outs.len());
         assert_eq!(poses.len(), stats.len());
+        // Pad-major order (each pad's frames in time order), so that consecutive frames of a
+        // scratch are usually the same pad's and an unchanged pose reuses its geometry. The
+        // order changes no pixel: a frame does not depend on what the scratch rendered before.
+        let mut items: Vec<(usize, (FrameOut<'_>, &mut FrameStats))> =
+            outs.into_iter().zip(stats.iter_mut()).enumerate().collect();
+        items.sort_by_key(|(k, _)| (k % n_pads, k / n_pads));
         let job = |s: &mut Scratch, (k, (out, st)): (usize, (FrameOut<'_>, &mut FrameStats))| {
             *st = self.render_frame(
                 object,
@@ -892,14 +1147,84 @@ impl Renderer {
             );
         };
         if parallel {
-            outs.into_par_iter()
-                .zip(stats.par_iter_mut())
-                .enumerate()
-                .for_each_init(|| self.scratch(), job);
+            items.into_par_iter().for_each_init(|| self.scratch(), job);
         } else {
             let mut s = self.scratch();
-            for item in outs.into_iter().zip(stats.iter_mut()).enumerate() {
+            for item in items {
                 job(&mut s, item);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator for test data.
+    fn lcg(state: &mut u64) -> u64 {
+        *state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        *state >> 33
+    }
+
+    #[test]
+    fn noisy_add_is_the_clamped_sum() {
+        for s in 0..=255u8 {
+            for n in -128..=127i8 {
+                let want = (s as i16 + n as i16).clamp(0, 255) as u8;
+                assert_eq!(noisy_add(s, n), want, "{s} + {n}");
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn simd_kernels_match_the_scalar_arithmetic() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut st = 7u64;
+        for runs in [1usize, 2, 5, 159] {
+            // Shading changes within +-2040 (1/8 levels), the extremes included.
+            let delta: Vec<i16> = (0..3 * runs + 8)
+                .map(|k| match k % 7 {
+                    0 => 2040,
+                    1 => -2040,
+                    _ => (lcg(&mut st) % 4081) as i16 - 2040,
+                })
+                .collect();
+            let mut out = vec![0i16; 12 * runs + 16];
+            // SAFETY: AVX2 detected above.
+            unsafe { expand_full_runs_avx2(&delta, runs, &mut out) };
+            for q in 0..runs {
+                for p in 0..12 {
+                    let (a, b) = (delta[3 * q + p % 3], delta[3 * q + 3 + p % 3]);
+                    let want = (a * FULL_WA[p] + b * FULL_WB[p] + 4) >> 3;
+                    assert_eq!(out[12 * q + p], want, "run {q} lane {p}");
+                }
+            }
+        }
+        for n in [0usize, 31, 32, 100, 1920] {
+            let src: Vec<u8> = (0..n).map(|_| lcg(&mut st) as u8).collect();
+            let nz: Vec<i8> = (0..n).map(|_| lcg(&mut st) as i8).collect();
+            let ra: Vec<i16> = (0..n)
+                .map(|_| (lcg(&mut st) % 4081) as i16 - 2040)
+                .collect();
+            let rb: Vec<i16> = (0..n)
+                .map(|_| (lcg(&mut st) % 4081) as i16 - 2040)
+                .collect();
+            for wb in 0..=8i16 {
+                let mut dst = vec![0u8; n];
+                // SAFETY: AVX2 detected above.
+                let done = unsafe { blend_row_avx2(&mut dst, &src, &nz, &ra, &rb, 8 - wb, wb) };
+                assert_eq!(done, n / 32 * 32);
+                for k in 0..done {
+                    let base = noisy_add(src[k], nz[k]) as i16;
+                    let t = (ra[k] * (8 - wb) + rb[k] * wb + 32) >> 6;
+                    assert_eq!(dst[k], (base + t).clamp(0, 255) as u8, "byte {k}");
+                }
             }
         }
     }

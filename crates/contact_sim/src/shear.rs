@@ -177,8 +177,12 @@ impl ShearGrids {
         // `field` of non-contact cells temporarily holds the nearest contact cell's value.
         let mut near = std::mem::take(&mut self.nearest);
         let mut field = std::mem::take(&mut self.field);
+        // A contact cell (distance 0) cannot get nearer: skipped (the same result).
         for j in 0..sny {
             for i in 0..snx {
+                if near[j * snx + i].2 == 0.0 {
+                    continue;
+                }
                 for (di, dj) in [(-1, 0), (-1, -1), (0, -1), (1, -1)] {
                     pass(&mut near, &mut field, i, j, di, dj);
                 }
@@ -186,6 +190,9 @@ impl ShearGrids {
         }
         for j in (0..sny).rev() {
             for i in (0..snx).rev() {
+                if near[j * snx + i].2 == 0.0 {
+                    continue;
+                }
                 for (di, dj) in [(1, 0), (1, 1), (0, 1), (-1, 1)] {
                     pass(&mut near, &mut field, i, j, di, dj);
                 }
@@ -200,29 +207,31 @@ impl ShearGrids {
         self.nearest = near;
         self.field = field;
         // Dilation: separable Gaussian blur of the mean depth, then its gradient.
-        let kr = (self.kernel.len() / 2) as i64;
+        // The taps that fall inside the grid, in ascending order (the same sums as a loop
+        // that skips the outside taps); the column pass as row axpys, so that it vectorises.
+        let kr = self.kernel.len() / 2;
+        let taps = |c: usize, n: usize| (kr.saturating_sub(c), (n + kr - c).min(self.kernel.len()));
         for j in 0..sny {
+            let src = &self.mean_depth[j * snx..(j + 1) * snx];
             for i in 0..snx {
+                let (t0, t1) = taps(i, snx);
                 let mut s = 0.0;
-                for (t, w) in self.kernel.iter().enumerate() {
-                    let ii = i as i64 + t as i64 - kr;
-                    if ii >= 0 && ii < snx as i64 {
-                        s += w * self.mean_depth[j * snx + ii as usize];
-                    }
+                for t in t0..t1 {
+                    s += self.kernel[t] * src[i + t - kr];
                 }
                 self.tmp[j * snx + i] = s;
             }
         }
         for j in 0..sny {
-            for i in 0..snx {
-                let mut s = 0.0;
-                for (t, w) in self.kernel.iter().enumerate() {
-                    let jj = j as i64 + t as i64 - kr;
-                    if jj >= 0 && jj < sny as i64 {
-                        s += w * self.tmp[jj as usize * snx + i];
-                    }
+            let (t0, t1) = taps(j, sny);
+            let out = &mut self.blurred[j * snx..(j + 1) * snx];
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for t in t0..t1 {
+                let w = self.kernel[t];
+                let jj = j + t - kr;
+                for (o, &v) in out.iter_mut().zip(&self.tmp[jj * snx..(jj + 1) * snx]) {
+                    *o += w * v;
                 }
-                self.blurred[j * snx + i] = s;
             }
         }
         let g = cfg.dilation_gain * cfg.dilation_sigma;

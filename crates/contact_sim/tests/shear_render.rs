@@ -479,3 +479,67 @@ fn single_dot_markers_are_one_blob() {
         "double dot: the midpoint is lighter than a dot centre"
     );
 }
+
+#[test]
+fn a_repeated_pose_reuses_the_geometry_and_gives_the_fresh_frame() {
+    // The scratch remembers its last frame: the same pose again (new noise) must give exactly
+    // what a fresh scratch renders, fields and statistics included; so must a pose that
+    // differs by one ulp, or the same pose with another grasp or renderer.
+    let r = renderer();
+    let r2 = Renderer::new(SensorConfig::default(), 4).unwrap();
+    let obj = r.object_index("cuboid").unwrap();
+    let pose = Isometry3::translation(0.0003, -0.0002, 0.0) * flat_press(0.0008);
+    let grasp = flat_press(0.0008);
+    let mut nudged = pose;
+    nudged.translation.vector.x = f64::from_bits(pose.translation.vector.x.to_bits() + 1);
+    let frame = |r: &Renderer, s: &mut contact_sim::Scratch, pose: &Pose, grasp: &Pose, key| {
+        let mut f = Frame {
+            rgb: vec![0; r.frame_len()],
+            markers: vec![0.0; r.n_markers() * 2],
+            depth: vec![0.0; r.grid.nx * r.grid.ny],
+            shear: vec![0.0; r.sgrid.nx * r.sgrid.ny * 2],
+            stats: FrameStats::default(),
+        };
+        f.stats = r.render_frame(
+            obj,
+            pose,
+            grasp,
+            key,
+            s,
+            FrameOut {
+                rgb: &mut f.rgb,
+                markers: &mut f.markers,
+                depth: Some(&mut f.depth),
+                mask: None,
+                shear: Some(&mut f.shear),
+            },
+        );
+        f
+    };
+    let same = |a: &Frame, b: &Frame| {
+        a.rgb == b.rgb
+            && a.markers == b.markers
+            && a.depth == b.depth
+            && a.shear == b.shear
+            && a.stats == b.stats
+    };
+    let mut used = r.scratch();
+    let first = frame(&r, &mut used, &pose, &grasp, 1);
+    assert!(first.stats.contact);
+    for (rr, p, g, key) in [
+        (&r, &pose, &grasp, 2),
+        (&r, &pose, &grasp, 2),
+        (&r, &nudged, &grasp, 3),
+        (&r, &nudged, &pose, 3),
+        (&r2, &nudged, &pose, 3),
+        (&r, &pose, &grasp, 5),
+    ] {
+        let again = frame(rr, &mut used, p, g, key);
+        let fresh = frame(rr, &mut rr.scratch(), p, g, key);
+        assert!(same(&again, &fresh), "key {key}");
+    }
+    // New noise, same picture: the frames differ, the markers and fields do not.
+    let again = frame(&r, &mut used, &pose, &grasp, 9);
+    assert!(again.rgb != first.rgb);
+    assert!(again.markers == first.markers && again.depth == first.depth);
+}
