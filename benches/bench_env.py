@@ -3,7 +3,9 @@
 Baseline beside ours: the paper's real robot, about 3000 attempts in 8 hours (0.104 attempts/s).
 Runs on ONE core: the native thread pool is limited to 1 thread before tactinsert is imported.
 Prints a table and, as its last line, one JSON object with ``attempts_per_s``, ``physics_ms``,
-``render_ms``, ``track_ms``, ``obs_ms`` and ``replay_mb_per_3000`` (per observation mode: the
+``render_ms``, ``track_ms``, ``episode_start_ms`` (a reset's new grasp: reference frames and
+trackers, averaged over all attempts), ``obs_ms`` (the rest: observation, reward, glue),
+``cpu_s_per_attempt``, ``load_avg_1min`` and ``replay_mb_per_3000`` (per observation mode: the
 observations of 3000 transitions, obs and next obs both stored, plus action, reward, error).
 
     .venv/bin/python benches/bench_env.py [--attempts 60] [--mode flow] [--kept-frames-only]
@@ -52,7 +54,8 @@ def run(
     env.reset(seed=seed)  # compiles the first model, builds the trackers
     for o in env.config.objects:  # warm the model cache: compile time is not step time
         env.reset(seed=seed, options={"object": o})
-    phys, rend, trk, total = [], [], [], []
+    phys, rend, trk, start, total = [], [], [], [], []
+    c_start = time.process_time()
     done = False
     n = 0  # attempts made (a reset makes one; a step beyond the bounds makes none)
     t_start = time.perf_counter()
@@ -71,17 +74,23 @@ def run(
             phys.append(env.last_timings["physics_s"])
             rend.append(env.last_timings["render_s"])
             trk.append(env.last_timings["track_s"])
+            start.append(env.last_timings.get("episode_start_s", 0.0))
             total.append(dt)
     wall = time.perf_counter() - t_start
+    cpu = time.process_time() - c_start
     ms = lambda v: 1000.0 * float(np.mean(v)) if v else 0.0  # noqa: E731
     return {
         "attempts_per_s": n / wall,
         "physics_ms": ms(phys),
         "render_ms": ms(rend),
         "track_ms": ms(trk),
-        # the rest of a step: observation, reward, python glue (and the reference frames and
-        # trackers of a new grasp on resets)
-        "obs_ms": ms(total) - ms(phys) - ms(rend) - ms(trk),
+        # a reset's new grasp (reference frames rendered, trackers built), per attempt
+        "episode_start_ms": ms(start),
+        # the rest of a step: observation, reward, python glue
+        "obs_ms": ms(total) - ms(phys) - ms(rend) - ms(trk) - ms(start),
+        "cpu_s_per_attempt": cpu / max(n, 1),
+        "wall_s": wall,
+        "load_avg_1min": os.getloadavg()[0],
     }
 
 
@@ -109,7 +118,7 @@ def main() -> None:
         f"  attempts/s      {res['attempts_per_s']:8.2f}   (paper's robot {PAPER_ROBOT_ATTEMPTS_PER_S:.3f}/s, "
         f"ratio {res['ratio_vs_paper_robot']:.0f}x)"
     )
-    for k in ("physics_ms", "render_ms", "track_ms", "obs_ms"):
+    for k in ("physics_ms", "render_ms", "track_ms", "episode_start_ms", "obs_ms"):
         print(f"  {k:<15} {res[k]:8.2f}")
     print(f"  replay MB / 3000 transitions: {res['replay_mb_per_3000']}")
     print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.items()}))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tactinsert.sensors import BlockedDetector
 
@@ -43,3 +44,23 @@ def test_blocked_needs_the_evidence_to_persist() -> None:
     ev12[6:11] = True
     assert det.decide(ev12, T60[kept]) and not det.decide(ev12[:10], T60[kept][:10])
     assert not det.decide(np.zeros(0, bool), np.zeros(0))
+
+
+def test_contact_shift_is_a_percentile_of_the_tracked_row_shifts() -> None:
+    det = BlockedDetector(contact_percentile=90.0, contact_shift_spacings=0.3)
+    # 1 frame, 10 markers: row shifts 0..9 px (x shifts ignored), the last one untracked
+    disp = np.zeros((1, 10, 2))
+    disp[0, :, 1] = -np.arange(10.0)
+    disp[0, :, 0] = 50.0
+    tracked = np.ones((1, 10), bool)
+    tracked[0, 9] = False  # counts as unmoved: |dy| = 0, 0, 1, ..., 8
+    # 90th percentile of (0, 0, 1, 2, 3, 4, 5, 6, 7, 8) by linear interpolation: 7.1
+    assert det.contact_shift_of(disp, tracked)[0] == pytest.approx(7.1)
+    # evidence: 0.3 spacing = 9 px on sensor 0 (spacing 30), 6 px on sensor 1 (spacing 20)
+    none = np.zeros((3, 2), int)
+    shift = np.zeros((3, 2, 2))
+    local = np.array([[8.9, 5.9], [9.0, 0.0], [0.0, 6.0]])
+    ev = det.frame_evidence(none, shift, [200, 100], [30.0, 20.0], contact_shift=local)
+    assert ev.tolist() == [False, True, True]
+    # without contact_shift the term is off
+    assert not det.frame_evidence(none, shift, [200, 100], [30.0, 20.0]).any()

@@ -178,3 +178,17 @@ def test_vector_envs(mode: str) -> None:
     obs, r, term, trunc, info = envs.step(np.zeros((2, 3), np.float32))
     assert obs.shape == (2, 32, 5) and r.shape == (2,)
     envs.close()
+
+
+def test_sensor_gel_friction_is_the_grasps() -> None:
+    """One gel/object interface, one friction: the sensor slips at the grasp's ratio."""
+    from tactinsert.env import sensor_config_for
+    from tactinsert.sensor_model import SensorConfig
+
+    ph = dataclasses.replace(scenes.GraspPhysics(), grip_friction=0.4)
+    assert sensor_config_for(ph).friction == pytest.approx(0.4)
+    # a config's own friction is read as a scale of the grasp's (domain randomisation)
+    scaled = SensorConfig(friction=1.2 * SensorConfig().friction)
+    assert sensor_config_for(ph, scaled).friction == pytest.approx(0.48)
+    env = InsertionEnv(obs_mode="flow", physics=ph, render_all_frames=False)
+    assert env.sensor.sim.config.friction == pytest.approx(0.4)

@@ -48,6 +48,7 @@ def test_probe_command_smoke(tmp_path: Path) -> None:
 
     out = tmp_path / "probe"
     args = ["probe", "--attempts", "20", "--objects", "cuboid,cylinder", "--kept-frames-only"]
+    args += ["--save-features"]
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     res = json.loads((out / "probe.json").read_text())
     for obj in ("cuboid", "cylinder"):
@@ -58,3 +59,24 @@ def test_probe_command_smoke(tmp_path: Path) -> None:
         sd["true_blocked"] + sd["true_inserted"] + sd["false_blocked"] + sd["missed_blocked"] == 20
     )
     assert "| cuboid | flow |" in (out / "probe.md").read_text()
+    data = np.load(out / "probe_features.npz")
+    assert data["error"].shape == (20, 3)
+    assert data["feat_markers"].shape == data["feat_flow"].shape == (20, 12 * 4 * 6 * 8)
+
+
+def test_pooled_markers_by_hand() -> None:
+    """Per-cell means of known marker displacements, in the flow's channel order."""
+    # 4 markers on a 480x640 image: cells of 80x80 px on a (6, 8) grid
+    ref0 = np.array([[10.0, 10.0], [20.0, 30.0], [630.0, 470.0], [400.0, 250.0]])
+    ref = np.stack([ref0, ref0 + 1.0])  # (P=2, M, 2)
+    disp = np.zeros((1, 2, 4, 2))
+    disp[0, 0, 0] = (1.0, 2.0)  # pad 0: the two markers of cell (0, 0) average to (2, 3)
+    disp[0, 0, 1] = (3.0, 4.0)
+    disp[0, 1, 2] = (-3.0, 0.5)  # pad 1: cell (5, 7) alone
+    feats = probe.pooled_markers(ref[None] + disp, ref, (480, 640)).reshape(1, 4, 6, 8)
+    expect = np.zeros((1, 4, 6, 8))
+    expect[0, 0, 0, 0], expect[0, 1, 0, 0] = 2.0, 3.0
+    expect[0, 2, 5, 7], expect[0, 3, 5, 7] = -3.0, 0.5
+    np.testing.assert_allclose(feats, expect)
+    # the same layout as the pooled flow features
+    assert feats.size == probe.pooled_features(np.zeros((1, 4, 24, 32)), "flow").size

@@ -1,9 +1,9 @@
 """InsertionEnv with the tactile sensors: the flow and rgb modes, the slip detector, the mirror
 symmetry of the flow, and the replay sensor on recorded (simulated and real) frames.
 
-Rendering dominates the cost, so check_env covers the tactile modes on a representative set: flow
-and rgb in every environment with the cuboid, and flow in the hole with every other object;
-``tests/test_env.py`` runs check_env on every environment x object in the cheap ``ft`` mode. Most tests render only the 12 kept frames (``render_all_frames=False``);
+check_env runs on all 96 environment x object x observation-mode combinations (marked slow, about
+1.5 min here); ``tests/test_env.py`` also runs it on every environment x object in the cheap ``ft``
+mode decided by the truth. Most tests render only the 12 kept frames (``render_all_frames=False``);
 ``test_rgb_observation_is_the_downsampled_frames`` uses the full 30-frame window.
 """
 
@@ -33,12 +33,13 @@ def flow_env() -> InsertionEnv:
     return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False)
 
 
-@pytest.mark.parametrize(
-    ("env_name", "obj", "mode"),
-    [(e, "cuboid", m) for e in scenes.ENVIRONMENTS for m in ("flow", "rgb")]
-    + [("hole", o, "flow") for o in objects.ALL_OBJECTS if o != "cuboid"],
-)
-def test_check_env_tactile_modes(env_name: str, obj: str, mode: str) -> None:
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["flow", "rgb", "ft"])
+@pytest.mark.parametrize("obj", objects.ALL_OBJECTS)
+@pytest.mark.parametrize("env_name", scenes.ENVIRONMENTS)
+def test_check_env_every_env_object_and_mode(env_name: str, obj: str, mode: str) -> None:
+    """All 96 combinations with the default blocked/inserted decision (the slip detector, so ft
+    renders too); about 1 s each here (docs/results.md, env section)."""
     env = InsertionEnv(env=env_name, objects=obj, obs_mode=mode, render_all_frames=False)
     check_env(env, skip_render_check=True)
 
@@ -85,6 +86,32 @@ def _curl(flow: np.ndarray) -> float:
     xx -= xx.mean()
     yy -= yy.mean()
     return float(np.mean(xx * flow[1] - yy * flow[0]))
+
+
+@pytest.fixture(scope="module")
+def full_env() -> InsertionEnv:
+    """All 30 frames rendered and tracked (the env's default), no grasp noise."""
+    return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE)
+
+
+@pytest.mark.parametrize("obj", objects.TRAINING_OBJECTS)
+def test_blocked_gel_shear_is_physical_and_tracked(full_env: InsertionEnv, obj: str) -> None:
+    """5 mm toward each side: the gel slips before its surface is dragged a marker spacing (the
+    grasp's friction), and the tracked flow's mean per pad is the true markers' mean."""
+    for err in [(0.005, 0.0, 0.0), (-0.005, 0.0, 0.0), (0.0, 0.005, 0.0), (0.0, -0.005, 0.0)]:
+        _, info = full_env.reset(seed=0, options={"object": obj, "error": err})
+        assert info["blocked_truth"], (obj, err)
+        rd = full_env.last_attempt.reading
+        truth = np.asarray(rd.markers_truth) - full_env.sensor.reference_markers_truth[None]
+        spacing = min(full_env.sensor._path.spacing)
+        assert np.abs(truth).max() < spacing, (obj, err)
+        true_mean = truth[-1].mean(axis=1)  # (P, 2) px at the last frame
+        flow_mean = np.asarray(rd.flow)[-1].mean(axis=(1, 2))
+        np.testing.assert_allclose(flow_mean, true_mean, atol=1.0, err_msg=f"{obj} {err}")
+        # the y error shows as an asymmetry of the two pads' vertical shear, signed like y
+        if err[1] != 0.0:
+            asym = true_mean[0, 1] - true_mean[1, 1]
+            assert np.sign(asym) == np.sign(err[1]) and abs(asym) > 1.0, (obj, err, asym)
 
 
 def test_mirror_flow_flips_with_the_error(flow_env: InsertionEnv) -> None:

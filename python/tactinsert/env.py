@@ -26,11 +26,14 @@ Blocked or inserted: ``decide_by="detector"`` (default, as the paper's robot) ta
 slip detector over the contact window; ``decide_by="truth"`` takes the simulator's truth (the
 object reached 4 mm below the fixture top). The detector is ``tactinsert.sensors.BlockedDetector``
 (config ``blocked_detector``): strong slip evidence (45 % of the markers off the rigid fit, or the
-contact pushed along the gripper's vertical axis) that persists for 0.2 s. The tracker's raw
-per-frame slip flag agreed with the truth on only 0.64 of hole attempts (it fires whenever the
-object brushes a wall edge on its way in); the persistent decision agrees on 0.86-0.88, the rest
-being mostly attempts where the object was stopped and pushed up 0.5-3 mm in the grasp before it
-slid in (docs/results.md, probe section).
+pad's mean or its contact region pushed along the gripper's vertical axis) that persists for
+0.2 s. The tracker's raw per-frame slip flag agreed with the truth on only 0.64 of hole attempts
+(it fires whenever the object brushes a wall edge on its way in); the persistent decision agrees
+on 0.89 (2000 probe attempts), the rest being mostly attempts where the object was stopped and
+pushed up in the grasp before it slid in (docs/results.md, probe section).
+
+The sensor's gel/object friction is the grasp's (``sensor_config_for``): the gel gives way at the
+traction at which the grasp slips.
 ``render_all_frames=False`` renders and tracks only the 12 kept frames (2.5x faster).
 
 Vector envs: ``gym.make_vec("tactinsert/Insertion-v0", num_envs=N, vectorization_mode="async",
@@ -50,6 +53,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -89,6 +93,16 @@ def _training_objects() -> tuple[str, ...]:
         return TRAINING_OBJECTS_FALLBACK
 
 
+_SPACES: dict[str, spaces.Box] = {}
+
+
+def _space(obs_mode: str) -> spaces.Box:
+    """The (shared, read-only) Box of a mode: building a Box costs 0.2 ms, once per attempt."""
+    if obs_mode not in _SPACES:
+        _SPACES[obs_mode] = observation_space(obs_mode)
+    return _SPACES[obs_mode]
+
+
 def observation_space(obs_mode: str) -> spaces.Box:
     if obs_mode == "flow":
         return spaces.Box(-FLOW_LIMIT, FLOW_LIMIT, (FRAMES_KEPT, 4, *FLOW_GRID), np.float32)
@@ -114,6 +128,25 @@ def ft_indices(n: int = 120, keep: int = FT_KEPT) -> np.ndarray:
     return np.round(np.linspace(0, n - 1, keep)).astype(np.int64)
 
 
+def sensor_config_for(physics: scenes.GraspPhysics, config: Any = None) -> Any:
+    """The sensor config the env renders with: ``config`` (default ``SensorConfig()``) with the
+    gel/object friction set to the grasp's, ``physics.grip_friction`` (scaled by
+    ``config.friction / SensorConfig().friction``, so domain randomisation still varies it).
+
+    One interface, one friction: the grasp slips when the pads' traction reaches
+    ``grip_friction`` x the normal force, so the gel's stuck region must give way at the same
+    ratio. With the sensor's own default (1.0, against the grasp's 0.35) the gel surface was
+    dragged up to 3.3 mm (85 px, 2.7 marker spacings) on a 2 mm gel by a blocked object, and the
+    tracker lost the marker grid on 41 % of the pads of random hole attempts (docs/results.md,
+    probe section)."""
+    from tactinsert.sensor_model import SensorConfig
+
+    default = SensorConfig()
+    base = config or default
+    scale = float(base.friction) / float(default.friction)
+    return dataclasses.replace(base, friction=float(physics.grip_friction) * scale)
+
+
 @dataclass
 class EnvConfig:
     """Everything that defines an InsertionEnv; the env's kwargs override these fields."""
@@ -128,7 +161,9 @@ class EnvConfig:
     physics: scenes.GraspPhysics = field(default_factory=scenes.GraspPhysics)
     descent: DescentConfig = field(default_factory=DescentConfig)
     reward: rwd.RewardConfig = field(default_factory=rwd.RewardConfig)
-    sensor_config: Any = None  # tactinsert.sensor_model.SensorConfig; None = defaults
+    # tactinsert.sensor_model.SensorConfig; None = defaults. Its friction is read as a scale of
+    # physics.grip_friction (one gel/object friction: see sensor_config_for)
+    sensor_config: Any = None
     randomize_sensor: bool = False  # a SensorConfig.randomized(rng) per seeded reset
     render_all_frames: bool = True  # False: render/track only the 12 kept frames (faster)
     tracker_config: Any = None  # tactinsert.tracking.TrackerConfig; None = its defaults
@@ -188,7 +223,7 @@ class InsertionEnv(gym.Env):
             from tactinsert.sensors import SimGelSlimPair
 
             sensor = SimGelSlimPair(
-                cfg.sensor_config,
+                sensor_config_for(cfg.physics, cfg.sensor_config),
                 seed=self._sensor_seed,
                 tracker_config=cfg.tracker_config,
                 detector=cfg.blocked_detector,
@@ -223,8 +258,9 @@ class InsertionEnv(gym.Env):
             if cfg.randomize_sensor:
                 from tactinsert.sensor_model import SensorConfig
 
-                sc = (sc or SensorConfig()).randomized(self.np_random)
-            self.sensor.reseed(int(seed), sc)
+                base = sc or SensorConfig()
+                sc = base.randomized(self.np_random, base)
+            self.sensor.reseed(int(seed), sensor_config_for(cfg.physics, sc))
         env_name = options.get("env", self._env_name)
         if env_name != self.robot.env:
             self.robot.set_env(env_name)
@@ -241,11 +277,14 @@ class InsertionEnv(gym.Env):
         else:
             r = np.array([cfg.xy_range, cfg.xy_range, cfg.theta_range])
             err = self.np_random.uniform(-r, r)
+        t0 = time.perf_counter()
         start_episode(self.robot, self.sensor, self._object, grasp)
+        start_s = time.perf_counter() - t0
         self.error = err
         self.attempts = 0
         self._done = False
         res = self._attempt()
+        self.last_timings["episode_start_s"] = start_s
         success = res.inserted
         self._done = success or res.unstable
         self._done_at_reset = self._done
@@ -296,6 +335,8 @@ class InsertionEnv(gym.Env):
             "physics_s": res.physics_s,
             "render_s": res.render_s,
             "track_s": res.track_s,
+            # the new grasp of a reset: its reference frames and trackers (0 on a step)
+            "episode_start_s": 0.0,
         }
         self._obs = self._observe(res)
         return res
@@ -305,7 +346,7 @@ class InsertionEnv(gym.Env):
 
     def observation_for(self, res: AttemptResult, mode: str) -> np.ndarray:
         """The observation of an attempt in any mode (the probe compares the three)."""
-        space = observation_space(mode)
+        space = _space(mode)
         if res.unstable:
             return np.zeros(space.shape, space.dtype)
         if mode == "ft":
@@ -345,6 +386,11 @@ class InsertionEnv(gym.Env):
             "failed": bool(failed),
             "done_at_reset": bool(self._done_at_reset),
         }
+
+    @property
+    def kept_frame_positions(self) -> np.ndarray:
+        """Positions of the 12 observed frames in what the sensor returns for one attempt."""
+        return self._obs_idx.copy()
 
     @property
     def compiled_models(self) -> int:

@@ -4,9 +4,11 @@ Collect random single attempts in an environment (by default the hole) over the 
 objects, each at an error drawn uniformly in the training ranges with a fresh grasp, keep the
 observation of the attempt in all three modes (flow, rgb, ft), and fit a ridge regressor per
 object and mode from the (pooled, standardised) observation to the true error (x, y, theta).
-A fourth row, ``truth``, fits the same regressor to the simulator's own in-grasp motion (slip
-and 6-DoF deflection at the 30 frame times): how much of the error the physics of one attempt
-reveals at all to a linear readout, the ceiling for the tactile modes.
+Two more rows separate the physics from the sensing: ``markers`` fits the same regressor to the
+simulator's TRUE marker displacements (vs the reference frames of the grasp) pooled on the same
+6x8 cells as the flow, i.e. the flow without the tracker; ``truth`` fits it to the simulator's
+own in-grasp motion (slip and 6-DoF deflection at the 30 frame times): how much of the error the
+physics of one attempt reveals at all to a linear readout, the ceiling for the tactile modes.
 Report the held-out R^2 per object, mode and axis, and how often the slip detector's blocked
 decision agrees with the simulator's truth.
 """
@@ -20,8 +22,14 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("flow", "rgb", "ft", "truth")  # truth: the simulator's in-grasp motion (a ceiling)
-FLOW_FEATURE_CLIP = 20.0  # px: tracker outliers (lost markers) would dominate a linear fit
+# markers: the simulator's TRUE marker displacements pooled like the flow (the sensor physics
+# without the tracker); truth: the simulator's in-grasp motion (the ceiling of the tactile modes)
+MODES = ("flow", "markers", "rgb", "ft", "truth")
+OBS_MODES = ("flow", "rgb", "ft")
+# px: tracker outliers (a marker grid lost by a spacing or more) would dominate a linear fit.
+# Above the gel's largest physical shear (about one marker spacing, 32 px, at the grasp's
+# friction): the vertical shear that carries y must not be clipped (20 px did clip it).
+FLOW_FEATURE_CLIP = 40.0
 AXES = ("x", "y", "theta")
 
 
@@ -57,6 +65,31 @@ def pooled_features(obs: np.ndarray, mode: str) -> np.ndarray:
     return x.reshape(-1)
 
 
+def pooled_markers(
+    markers: np.ndarray,
+    reference: np.ndarray,
+    image_size: tuple[int, int],
+    cells: tuple[int, int] = (6, 8),
+) -> np.ndarray:
+    """True marker displacements (F, P, M, 2) px vs their rest positions (P, M, 2), averaged in
+    the ``cells`` (rows, cols) of the image that ``pooled_features`` gives the flow (4x4 of the
+    24x32 grid), as (F, 2P, rows, cols) flattened: the flow features without the tracker."""
+    m = np.asarray(markers, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    h, w = image_size
+    rows, cols = cells
+    f, p = m.shape[:2]
+    out = np.zeros((f, p, 2, rows * cols))
+    for s in range(p):
+        r = np.clip((ref[s, :, 1] * rows / h).astype(int), 0, rows - 1)
+        c = np.clip((ref[s, :, 0] * cols / w).astype(int), 0, cols - 1)
+        cell = r * cols + c
+        disp = m[:, s] - ref[s]  # (F, M, 2)
+        for i in np.unique(cell):
+            out[:, s, :, i] = disp[:, cell == i].mean(axis=1)
+    return out.reshape(-1)
+
+
 def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
     """``attempts`` random attempts: features per mode, errors, object ids, decisions."""
     from tactinsert.env import InsertionEnv
@@ -67,6 +100,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         obs_mode="flow",
         xy_range=cfg.xy_range,
         theta_range=cfg.theta_range,
+        render_all_frames=cfg.render_all_frames,
     )
     feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
     errors, obj_ids, blocked, truth, unstable, raw = [], [], [], [], [], []
@@ -76,8 +110,19 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         _, info = env.reset(seed=cfg.seed if i == 0 else None, options={"object": obj})
         res = env.last_attempt
         assert res is not None
-        for m in MODES[:3]:
+        for m in OBS_MODES:
             feats[m].append(pooled_features(env.observation_for(res, m), m))
+        rd = res.reading
+        if rd is None or rd.markers_truth is None:  # unstable: no frames (excluded from fits)
+            feats["markers"].append(np.zeros_like(feats["flow"][-1]))
+        else:
+            feats["markers"].append(
+                pooled_markers(
+                    np.asarray(rd.markers_truth)[env.kept_frame_positions],
+                    np.asarray(env.sensor.reference_markers_truth),
+                    env.sensor.sim.image_size,
+                )
+            )
         # the physics itself: slip and the 6-DoF in-grasp motion at the 30 frame times
         feats["truth"].append(pooled_features(res.record.deflection, "truth"))
         errors.append(info["error"])
@@ -132,7 +177,8 @@ def r2(y: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
-    """Held-out R^2 per object, mode and axis (alpha picked on a validation split of the train)."""
+    """Held-out R^2 per object, mode and axis (alpha picked per axis on a validation split of the
+    train)."""
     rng = np.random.default_rng(cfg.seed)
     results: dict[str, Any] = {}
     for oi, obj in enumerate(cfg.objects):
@@ -148,16 +194,22 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
         results[obj] = {"n_train": int(len(train)), "n_test": int(len(test))}
         for m in MODES:
             x = data[f"feat_{m}"]
-            best = max(
-                cfg.alphas,
-                key=lambda a, x=x: float(
-                    r2(y[val], ridge_predict(ridge_fit(x[fit], y[fit], a), x[val])).mean()
-                ),
-            )
-            model = ridge_fit(x[train], y[train], best)
-            score = r2(y[test], ridge_predict(model, x[test]))
+            # one ridge per axis: alpha picked per axis on the validation split (a common alpha
+            # picked on the mean over x, y, theta let theta, unpredictable, choose it for x, y)
+            val_r2 = {
+                a: r2(y[val], ridge_predict(ridge_fit(x[fit], y[fit], a), x[val]))
+                for a in cfg.alphas
+            }
+            best = [max(cfg.alphas, key=lambda a, k=k: float(val_r2[a][k])) for k in range(3)]
+            pred = np.empty_like(y[test])
+            for a in sorted(set(best)):
+                p = ridge_predict(ridge_fit(x[train], y[train], a), x[test])
+                for k in range(3):
+                    if best[k] == a:
+                        pred[:, k] = p[:, k]
+            score = r2(y[test], pred)
             results[obj][m] = {
-                "alpha": best,
+                "alpha": {ax: float(a) for ax, a in zip(AXES, best, strict=True)},
                 **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
             }
     b, t = data["blocked"], data["blocked_truth"]
@@ -179,10 +231,16 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
     return results
 
 
-def run_probe(cfg: ProbeConfig, progress: bool = False) -> dict[str, Any]:
+def run_probe(cfg: ProbeConfig, progress: bool = False, features_out: Any = None) -> dict[str, Any]:
+    """Collect, fit and score; ``features_out``: a path for the collected features and errors
+    (.npz, written atomically) to refit offline."""
     t0 = time.perf_counter()
     data = collect(cfg, progress=progress)
     t1 = time.perf_counter()
+    if features_out is not None:
+        from tactinsert import atomic_io
+
+        atomic_io.write_with(features_out, lambda f: np.savez_compressed(f, **data))
     res = fit_and_score(data, cfg)
     cfg_d = asdict(cfg)
     res["config"] = cfg_d

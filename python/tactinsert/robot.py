@@ -344,29 +344,47 @@ class MujocoRobot:
         defl = np.empty((n_steps, 7))
         body_pos = np.empty((n_steps, 3))
         body_mat = np.empty((n_steps, 9))
-        hand_z = np.empty(n_steps)
         ft = np.empty((n_steps, 6))
         unstable = False
         bad0 = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
         fa, ta = c.ft_force, c.ft_torque
+        # the same per-step arithmetic as before, with MjData's arrays bound once (each
+        # attribute access builds a new numpy view) and contiguous slices for fancy indices
+        hand_z = np.array([z0 - cfg.speed * (k + 1) * dt for k in range(n_steps)])
+        q0 = int(qadr[0])
+        q_slice = (
+            slice(q0, q0 + len(qadr))
+            if np.array_equal(qadr, np.arange(q0, q0 + len(qadr)))
+            else qadr
+        )
+        ft_joint = ta == fa + 3
+        qpos, sensordata = d.qpos, d.sensordata
+        mocap_z = d.mocap_pos[c.hand_mocap]
+        xpos_b, xmat_b = d.xpos[c.body_id], d.xmat[c.body_id]
+        spring = m.qpos_spring
+        step = mujoco.mj_step
+        isfinite = math.isfinite
+        k = 0
         for k in range(n_steps):
-            zk = z0 - cfg.speed * (k + 1) * dt
-            d.mocap_pos[c.hand_mocap, 2] = zk
-            mujoco.mj_step(m, d)
+            mocap_z[2] = hand_z[k]
+            step(m, d)
             # elasto-plastic grip: past the friction limit the anchor follows (the object slips)
-            qz = float(d.qpos[zq])
+            qz = float(qpos[zq])
             f = k_z * (qz - anchor)
             if abs(f) > f_max:
                 anchor = qz - math.copysign(f_max / k_z, f)
-                m.qpos_spring[zq] = anchor
-            hand_z[k] = zk
-            defl[k, 0] = anchor
-            defl[k, 1:] = d.qpos[qadr]
-            body_pos[k] = d.xpos[c.body_id]
-            body_mat[k] = d.xmat[c.body_id]
-            ft[k, :3] = d.sensordata[fa : fa + 3]
-            ft[k, 3:] = d.sensordata[ta : ta + 3]
-            if not (math.isfinite(qz) and abs(qz) < 1.0):
+                spring[zq] = anchor
+            row = defl[k]
+            row[0] = anchor
+            row[1:] = qpos[q_slice]
+            body_pos[k] = xpos_b
+            body_mat[k] = xmat_b
+            if ft_joint:
+                ft[k] = sensordata[fa : fa + 6]
+            else:
+                ft[k, :3] = sensordata[fa : fa + 3]
+                ft[k, 3:] = sensordata[ta : ta + 3]
+            if not (isfinite(qz) and abs(qz) < 1.0):
                 unstable = True
                 break
         m.qpos_spring[zq] = 0.0

@@ -13,7 +13,8 @@ also fires while the object merely brushes a wall edge on its way into the hole 
 shear of the pad); a blocked object is stopped by the fixture and pushed up in the grasp for the
 rest of the window, so the decision asks for strong evidence (the stuck region broken: nearly
 half of the markers off the rigid fit, or the pad's contact pushed along the gripper's vertical
-axis, image rows, by a fifth of the marker spacing) that PERSISTS for ``persist_s``.
+axis, image rows: the pad's mean by a fifth of the marker spacing, or the most displaced markers,
+the contact region, by 0.3 spacings) that PERSISTS for ``persist_s``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ class TactileReading:
     slip_truth: np.ndarray | None = None  # (F, P) bool, the simulator's gel slip (sim only)
     deviating: np.ndarray | None = None  # (F, P) int, markers off the rigid fit (tracker)
     mean_shift: np.ndarray | None = None  # (F, P, 2) px, mean marker shift vs the reference
+    # (F, P) px, the BlockedDetector.contact_percentile of the tracked markers' |row shift|
+    contact_shift: np.ndarray | None = None
     blocked_frames: np.ndarray | None = None  # (F,) bool, BlockedDetector's per-frame evidence
     blocked: bool | None = None  # BlockedDetector's decision for the attempt
     markers_truth: np.ndarray | None = None  # (F, P, M, 2) true marker pixels (sim only)
@@ -61,15 +64,21 @@ class BlockedDetector:
 
     A frame shows block evidence when, on either sensor, at least ``deviating_fraction`` of the
     markers deviate from the rigid fit of the motion since the first frame (the stuck region is
-    broken) or the mean marker shift along the image rows (the gripper's vertical axis: the object
-    pushed up in the grasp) reaches ``vertical_shift_spacings`` marker spacings. The attempt is
-    blocked when the evidence lasts ``persist_s`` seconds in a row (frames at ``frame_times``).
+    broken), or the mean marker shift along the image rows (the gripper's vertical axis: the object
+    pushed up in the grasp) reaches ``vertical_shift_spacings`` marker spacings, or the
+    ``contact_percentile``-th percentile of the tracked markers' row shift reaches
+    ``contact_shift_spacings`` spacings (the contact region pushed up: a narrow contact, an edge
+    of the hexagon or a cylinder's line, hardly moves the pad's mean). The attempt is blocked when
+    the evidence lasts ``persist_s`` seconds in a row (frames at ``frame_times``).
     Measured on 2 x 240 hole attempts (docs/results.md, probe): agreement with the simulator's
-    truth 0.64 with the raw slip flag, about 0.88 with these defaults (0.86 held out)."""
+    truth 0.64 with the raw slip flag; 0.86 without the percentile term, 0.89-0.93 with it (missed
+    blocks, i.e. false successes, 16-21 -> 1-3 of 240)."""
 
     deviating_fraction: float = 0.45
     vertical_shift_spacings: float = 0.2
     persist_s: float = 0.2
+    contact_percentile: float = 98.0
+    contact_shift_spacings: float = 0.3
 
     def frame_evidence(
         self,
@@ -77,14 +86,29 @@ class BlockedDetector:
         mean_shift: np.ndarray,
         n_markers: Sequence[int],
         spacing: Sequence[float],
+        contact_shift: np.ndarray | None = None,
     ) -> np.ndarray:
-        """(F,) bool from deviating (F, P), mean_shift (F, P, 2) px and per-sensor counts."""
+        """(F,) bool from deviating (F, P), mean_shift (F, P, 2) px, per-sensor counts and
+        spacings, and optionally contact_shift (F, P) px (``contact_shift_of``)."""
         dev = np.asarray(deviating, dtype=np.float64) / np.maximum(
             np.asarray(n_markers, dtype=np.float64), 1.0
         )
+        sp = np.asarray(spacing, dtype=np.float64)
         shift_y = np.abs(np.nan_to_num(np.asarray(mean_shift, dtype=np.float64)[..., 1]))
-        pushed = shift_y >= self.vertical_shift_spacings * np.asarray(spacing, dtype=np.float64)
+        pushed = shift_y >= self.vertical_shift_spacings * sp
+        if contact_shift is not None:
+            local = np.nan_to_num(np.asarray(contact_shift, dtype=np.float64))
+            pushed = pushed | (local >= self.contact_shift_spacings * sp)
         return ((dev >= self.deviating_fraction) | pushed).any(axis=1)
+
+    def contact_shift_of(self, displacement: np.ndarray, tracked: np.ndarray) -> np.ndarray:
+        """(F,) px: the ``contact_percentile``-th percentile over the markers of |row shift|
+        (displacement (F, M, 2) px; untracked markers (F, M) count as unmoved)."""
+        dy = np.abs(np.nan_to_num(np.asarray(displacement, dtype=np.float64)[..., 1]))
+        dy = np.where(np.asarray(tracked, dtype=bool), dy, 0.0)
+        if dy.shape[-1] == 0:
+            return np.zeros(dy.shape[0])
+        return np.percentile(dy, self.contact_percentile, axis=-1)
 
     def decide(self, evidence: np.ndarray, frame_times: np.ndarray) -> bool:
         """True when the evidence (F,) holds over ``persist_s`` s in a row (times (F,) s; a
@@ -133,9 +157,10 @@ class TrackingPath:
         return self.analyse(rgb)[:3]
 
     def analyse(
-        self, rgb: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``track`` plus the slip evidence: ``deviating (F, P)``, ``mean_shift (F, P, 2)``."""
+        self, rgb: np.ndarray, detector: BlockedDetector | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``track`` plus the slip evidence: ``deviating (F, P)``, ``mean_shift (F, P, 2)``,
+        ``contact_shift (F, P)`` px (``detector.contact_shift_of``, default detector)."""
         frames = np.ascontiguousarray(rgb)
         if frames.ndim != 5 or frames.shape[1] != len(self.trackers):
             raise ValueError(
@@ -147,7 +172,9 @@ class TrackingPath:
         slip = np.stack([np.asarray(r.slip, dtype=bool) for r in results], axis=1)
         deviating = np.stack([np.asarray(r.deviating) for r in results], axis=1)
         shift = np.stack([np.asarray(r.mean_shift, dtype=np.float64) for r in results], axis=1)
-        return flow, contact, slip, deviating, shift
+        det = detector or BlockedDetector()
+        local = np.stack([det.contact_shift_of(r.displacement, r.tracked) for r in results], axis=1)
+        return flow, contact, slip, deviating, shift, local
 
     def reading(
         self,
@@ -159,8 +186,10 @@ class TrackingPath:
         """Track ``rgb`` (F, P, H, W, 3) and decide blocked: a TactileReading (``extra``: its
         other fields)."""
         t0 = time.perf_counter()
-        flow, contact, slip, deviating, shift = self.analyse(rgb)
-        evidence = detector.frame_evidence(deviating, shift, self.n_markers, self.spacing)
+        flow, contact, slip, deviating, shift, local = self.analyse(rgb, detector)
+        evidence = detector.frame_evidence(
+            deviating, shift, self.n_markers, self.spacing, contact_shift=local
+        )
         blocked = detector.decide(evidence, frame_times)
         return TactileReading(
             rgb=rgb,
@@ -169,6 +198,7 @@ class TrackingPath:
             slip=slip,
             deviating=deviating,
             mean_shift=shift,
+            contact_shift=local,
             blocked_frames=evidence,
             blocked=blocked,
             track_s=time.perf_counter() - t0,
@@ -221,6 +251,9 @@ class SimGelSlimPair:
         self._path: TrackingPath | None = None
         self._buf: np.ndarray | None = None  # reused output of render (60 frames = 55 MB)
         self.reference_rgb: np.ndarray | None = None
+        # (P, M, 2) true marker pixels of the reference frames (the grasp at rest): the truth
+        # that a tracked displacement (measured against those frames) compares with
+        self.reference_markers_truth: np.ndarray | None = None
 
     def reseed(self, seed: int, config: object | None = None) -> None:
         """Restart the sensor noise (and optionally swap the config) for reproducible resets."""
@@ -235,6 +268,8 @@ class SimGelSlimPair:
         self._grasp = np.ascontiguousarray(grasp_pad_poses, dtype=np.float64)
         acq = self.sim.render(object_name, self._grasp[None], self._grasp, parallel=self.parallel)
         self.reference_rgb = np.asarray(acq.rgb[0])
+        markers = getattr(acq, "markers", None)
+        self.reference_markers_truth = None if markers is None else np.asarray(markers[0])
         self._path = TrackingPath(self.reference_rgb, self.tracker_config)
 
     def read(self, record: object, frames: np.ndarray | None = None) -> TactileReading:

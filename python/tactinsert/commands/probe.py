@@ -30,6 +30,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("runs/probe"), help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--save-features",
+        action="store_true",
+        help="also write OUT/probe_features.npz (features per mode, errors, decisions)",
+    )
     p.set_defaults(func=run)
 
 
@@ -49,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         render_all_frames=not args.kept_frames_only,
     )
-    res = run_probe(cfg, progress=not args.no_progress)
+    feats = args.out / "probe_features.npz" if args.save_features else None
+    res = run_probe(cfg, progress=not args.no_progress, features_out=feats)
     atomic_io.write_json(args.out / "probe.json", res)
     md = markdown(res)
     atomic_io.write_text(args.out / "probe.md", md)
