@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -230,6 +231,42 @@ def test_td3_update_actor_false_freezes_the_actor() -> None:
         agent.update(_batch(seed=i), update_actor=False)
     assert all(torch.equal(v, actor0[k]) for k, v in agent.actor.state_dict().items())
     assert any(not torch.equal(v, critic0[k]) for k, v in agent.critic.state_dict().items())
+
+
+def test_td3_update_skips_only_unused_work() -> None:
+    """``update`` runs the target actor on the non-terminal rows only and converts observations
+    only when used, yet gives bit-for-bit the losses and parameters of the plain formulation
+    (target actor on every row), on the tactile actor with float16 flow storage."""
+    torch.manual_seed(0)
+    spec = ActorSpec(obs_shape=(12, 4, 24, 32), **TINY)
+    a = TD3(build_actor(spec), TwinCritic(3, 3, (32, 32)), TD3Config(batch_size=16))
+    b = TD3(build_actor(spec), TwinCritic(3, 3, (32, 32)), TD3Config(batch_size=16))
+    b.load_state_dict(a.state_dict())
+    rb = ReplayBuffer(200, spec.obs_shape, 3, 3, "flow")
+    r = np.random.default_rng(0)
+    for _ in range(40):
+        rb.start_episode(r.standard_normal(spec.obs_shape).astype(np.float32), r.normal(size=3))
+        for k in range(3):
+            obs = r.standard_normal(spec.obs_shape).astype(np.float32)
+            rb.add(r.uniform(-1, 1, 3), r.normal(), obs, r.normal(size=3), k == 2)
+    batches = [rb.sample(16, r) for _ in range(6)]
+    assert batches[0].obs.dtype == np.float16 and 0 < batches[0].not_done.mean() < 1
+    rows: list[int] = []
+    a.actor_target.register_forward_hook(lambda m, i, o: rows.append(i[0].shape[0]))
+    torch.manual_seed(1)
+    out_a = [a.update(x) for x in batches]
+    torch.manual_seed(1)
+    out_b = [b.update_reference(x) for x in batches]
+    assert rows == [int(x.not_done.sum()) for x in batches]  # only the live next observations
+    assert out_a == out_b and "actor_loss" in out_a[1]
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        sa, sb = getattr(a, net).state_dict(), getattr(b, net).state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), net
+    # All rows terminal: no target-actor call at all, the target is the reward.
+    done = dataclasses.replace(batches[0], not_done=np.zeros(16, np.float32))
+    rows.clear()
+    a.update(done)
+    assert rows == []
 
 
 def test_td3_pendulum_smoke() -> None:

@@ -460,3 +460,40 @@ def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path):
     assert [t.attempts == 1 and t.success for t in orc.trials] == [
         t.attempts == 1 and t.success for t in runs[0]
     ]
+
+
+def test_workers_give_the_same_table_for_any_n():
+    """Trials in 1, 2 or 3 spawned processes (chunks of 2, so each worker sees interleaved
+    trials of both objects): the same records, in the same order, as the serial loop."""
+    cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=7, seed=5)
+    pol = RandomPolicy()  # reseeded per trial: its actions are common random numbers too
+    serial = ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False)
+    assert len({t.attempts for t in serial.trials}) > 2  # the trials differ: the check can fail
+    for n in (2, 3):
+        par = ev.evaluate(
+            pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=n, chunk=2
+        )
+        assert par.trials == serial.trials
+        assert ev.markdown_table([par]) == ev.markdown_table([serial])
+    with pytest.raises(ValueError, match="workers"):
+        ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=0)
+
+
+def test_real_env_workers_give_the_serial_trials(tmp_path):
+    """The simulator in two worker processes (one trial per chunk, so no worker reuses the
+    serial loop's env history) gives the serial loop's trials exactly."""
+    pytest.importorskip("tactinsert.env")
+    cfg = ev.EvalConfig(
+        objects=("cuboid", "cylinder"),
+        trials=2,
+        seed=0,
+        xy_range=0.008,
+        theta_range=0.2,
+        max_attempts=5,
+    )
+    _write_tiny_flow_checkpoint(tmp_path / "policy.pt")
+    pol, name, _ = ev.load_any(tmp_path)
+    serial = ev.evaluate(pol, cfg, name=name, progress=False)
+    par = ev.evaluate(pol, cfg, name=name, progress=False, workers=2, chunk=1)
+    assert any(t.attempts > 1 for t in serial.trials)
+    assert par.trials == serial.trials

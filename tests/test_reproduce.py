@@ -213,7 +213,7 @@ def test_quick_preset_is_the_demo_job():
     q = ReproduceConfig.quick_preset()
     assert q.quick and q.bootstrap and q.policies == ("rl_star",)
     assert q.train_configs["rl_star"].endswith("_quick")
-    assert q.budgets == {"rl_star": 1000}
+    assert q.budgets == {"rl_star": 2000} and q.trials == 50
     assert set(q.objects) == set(paper.TRAINING_OBJECTS)
 
 
@@ -324,3 +324,65 @@ def test_failure_table_splits_the_protocol_distribution_in_halves():
     assert q["large_theta_large_xy"] == 0.0 and q["small_theta_small_xy"] == 100.0
     for k in ("small_theta_small_xy", "small_theta_large_xy", "large_theta_small_xy"):
         assert q[k + "_n"] == pytest.approx(500, abs=80)  # each quadrant about a quarter
+
+
+def test_overlapped_evaluation_gives_the_same_table(tmp_path):
+    """overlap=True evaluates RL* in a background process while SL trains; the table is the
+    serial one (picklable policy and env factory, as the real ones are)."""
+    from tactinsert.evaluation import make_fake_env
+
+    def go(out: Path, overlap: bool):
+        cfg = small_cfg(out, policies=("rl_star", "sl"), bootstrap=False, overlap=overlap)
+        return reproduce(
+            cfg,
+            train_fn=StubTrainer(),
+            load_fn=CountingLoader(),
+            env_factory=make_fake_env,
+            make_plots=False,
+            log=lambda _: None,
+        )
+
+    serial, overlapped = go(tmp_path / "serial", False), go(tmp_path / "overlap", True)
+    assert [r.policy for r in overlapped.results] == ["rl_star", "sl"]
+    for a, b in zip(serial.results, overlapped.results, strict=True):
+        assert a.trials == b.trials
+    state = json.loads((tmp_path / "overlap" / "reproduce.json").read_text())
+    assert state["evaluated"]["rl_star"]["background"] is True  # beside SL's training
+    assert state["evaluated"]["sl"]["background"] is False  # nothing left to train
+    # Wall-time options are not settings: the folder resumes with other values.
+    again = go(tmp_path / "overlap", False)
+    assert [r.trials for r in again.results] == [r.trials for r in overlapped.results]
+
+
+def test_an_interrupted_training_stops_the_background_evaluation(tmp_path):
+    """Ctrl-C (KeyboardInterrupt) in the training beside a background evaluation: the
+    evaluation is cancelled at once (not waited for), not marked done, and redone on resume."""
+    import time
+
+    from tactinsert.evaluation import make_fake_env
+
+    cfg = small_cfg(tmp_path, policies=("rl_star", "sl"), bootstrap=False, overlap=True)
+    cfg.trials = 3000  # 9000 fake trials, ~30 s: still running when SL's training stops
+
+    class SlowStop(StubTrainer):
+        def __call__(self, config, out, **kw):
+            if config == "sl" and not kw.get("resume"):
+                time.sleep(1.0)  # the background evaluation of RL* is under way
+                (Path(out) / "checkpoint.pt").parent.mkdir(parents=True, exist_ok=True)
+                (Path(out) / "checkpoint.pt").write_text("partial sl")
+                raise KeyboardInterrupt
+            return super().__call__(config, out, **kw)
+
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(
+            cfg,
+            train_fn=SlowStop(),
+            load_fn=CountingLoader(),
+            env_factory=make_fake_env,
+            make_plots=False,
+            log=lambda _: None,
+        )
+    assert time.perf_counter() - t0 < 15  # not waited for
+    state = json.loads((tmp_path / "reproduce.json").read_text())
+    assert "rl_star" in state["trained"] and state["evaluated"] == {}

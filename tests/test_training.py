@@ -73,7 +73,8 @@ def test_named_configs_roundtrip_and_describe_the_paper() -> None:
     assert [len(s.objects) for s in star.curriculum.stages[:4]] == [1, 2, 3, 4]
     assert star.budget == 3000 and star.bootstrap.attempts == 300
     assert star.bootstrap.env == "line_wall" and star.exploration.frozen_episodes == 50
-    assert star.curriculum.window == 30 and star.curriculum.max_std == 1.0
+    assert star.curriculum.window == 30 and star.curriculum.max_std == C.STOP_MAX_STD
+    assert all(s.threshold == C.STOP_THRESHOLD for s in star.curriculum.stages)
     assert star.td3.gamma == 0.99 and star.network.lstm_hidden == 512
     assert star.network.mlp_hidden == (512, 256) and star.network.conv_kernels == (5, 3, 3, 3)
     assert [s.env for s in C.get_config("rl_no_curriculum").curriculum.stages] == ["hole"]
@@ -116,6 +117,91 @@ def test_curriculum_stop_rule_budget_and_end() -> None:
     cur = Curriculum(cfg)
     ev = cur.record(-10.0, 100)
     assert ev.advanced and ev.reason == "budget"
+
+
+def test_stop_rule_constants_follow_from_the_reward() -> None:
+    from tactinsert.reward import RewardConfig
+
+    r = RewardConfig()
+    assert C.STOP_THRESHOLD == r.success_bonus - (C.TARGET_ATTEMPTS - 1) * r.penalty == 8.0
+    # e_0 of x, y ~ U(+-6 mm), theta ~ U(+-10 deg): E[e^2] = 2 * 36 / 3 + 100 / 3 exactly.
+    mean, sd = C.initial_error_moments(0.006, np.radians(10.0))
+    assert mean**2 + sd**2 == pytest.approx(2 * 36 / 3 + 100 / 3, rel=2e-3)
+    rng = np.random.default_rng(0)
+    e = np.linalg.norm(rng.uniform(-1, 1, (200_000, 3)) * [6.0, 6.0, 10.0], axis=1)
+    assert mean == pytest.approx(e.mean(), abs=0.02) and sd == pytest.approx(e.std(), abs=0.02)
+    assert C.STOP_MAX_STD == pytest.approx(np.sqrt(1.0 + 2 * sd**2), abs=0.01)
+
+
+def _synthetic_episode(rng, p_success: float, attempts: tuple[int, int]) -> tuple[float, int]:
+    """Return and attempts of one episode built with tactinsert.reward: training errors, a
+    success with probability ``p_success`` at an attempt in ``attempts`` (the reset's attempt is
+    the first) ending inside 2 mm / 3 deg, else wandering errors until truncation."""
+    from tactinsert import reward as rwd
+
+    cfg = rwd.RewardConfig()
+    lim = np.array([0.006, 0.006, np.radians(10.0)])
+    err = rng.uniform(-lim, lim)
+    succeed = rng.uniform() < p_success
+    k = int(rng.integers(attempts[0], attempts[1] + 1)) if succeed else cfg.max_attempts
+    ret = 0.0
+    for attempt in range(2, k + 1):
+        last = attempt == k
+        if succeed and last:
+            new = rng.uniform(-1, 1, 3) * [0.002, 0.002, np.radians(3.0)]
+        elif succeed:
+            new = err * 0.6  # moving toward the hole
+        else:
+            new = np.clip(err + rng.normal(0, 1, 3) * lim * 0.3, -lim * 1.5, lim * 1.5)
+        out = rwd.outcome(err, new, succeed and last, attempt, cfg)
+        ret += out.reward
+        err = new
+        if out.terminated or out.truncated:
+            return ret, attempt
+    return ret, k
+
+
+def _stop_rule_fires(p_success: float, attempts: tuple[int, int], episodes: int = 150) -> bool:
+    cfg = C.CurriculumConfig(stages=(C.StageConfig("hole", ("cylinder",)),))
+    cur = Curriculum(cfg)
+    rng = np.random.default_rng(7)
+    for _ in range(episodes):
+        ret, k = _synthetic_episode(rng, p_success, attempts)
+        if cur.record(ret, k).done:
+            return True
+    return False
+
+
+def test_derived_stop_rule_fires_for_a_converged_policy_only() -> None:
+    # Inserts every time in 2-3 attempts: the rule ends the stage.
+    assert _stop_rule_fires(1.0, (2, 3))
+    # 15 % failures (truncated episodes, about -15 each): the std condition holds it back.
+    assert not _stop_rule_fires(0.85, (2, 3))
+    # Always inserts, but needs 8-10 attempts: the mean condition holds it back.
+    assert not _stop_rule_fires(1.0, (8, 10))
+    # The paper's literal "std below one" never fires at this reward scale, even when converged.
+    cfg = C.CurriculumConfig(stages=(C.StageConfig("hole", ("cylinder",)),), max_std=1.0)
+    cur, rng = Curriculum(cfg), np.random.default_rng(7)
+    assert not any(cur.record(*_synthetic_episode(rng, 1.0, (2, 3))).done for _ in range(150))
+
+
+def test_episodes_ended_at_reset_stay_out_of_the_window() -> None:
+    cfg = C.CurriculumConfig(
+        stages=(C.StageConfig("line_wall", ("cylinder",), budget=1000), C.StageConfig("hole", ())),
+        window=3,
+    )
+    cur = Curriculum(cfg)
+    for _ in range(2):
+        assert not cur.record(9.0, 2).advanced
+        assert not cur.record(0.0, 1, acted=False).advanced  # inserted at reset: no policy step
+    assert cur.stage_attempts == 6 and list(cur.rewards) == [9.0, 9.0]
+    ev = cur.record(10.0, 2)
+    assert ev.advanced and ev.reason == "stop_rule"
+    # Counted in, the zeros would have kept the stage going (mean 6.3, std 4.5).
+    cur = Curriculum(cfg)
+    for r in (9.0, 0.0, 9.0, 0.0, 10.0):
+        ev = cur.record(r, 2)
+    assert not ev.advanced
 
 
 # -- end to end ------------------------------------------------------------------------------
@@ -265,6 +351,17 @@ def test_bootstrap_lowers_the_heldout_error(tmp_path) -> None:
     # The fake line wall reveals x only: the x error must drop well below the untrained actor's.
     assert res["heldout_after"]["rmse_x_mm"] < 0.5 * res["heldout_before"]["rmse_x_mm"]
     assert res["heldout_after"]["mse"] < res["heldout_before"]["mse"]
+
+
+def test_bootstrap_snapshot_is_the_actor_the_rl_phase_started_from(tmp_path) -> None:
+    cfg = tiny("rl_star", budget=30)
+    long = train(cfg, tmp_path / "long", progress=False)
+    short = train(cfg, tmp_path / "short", budget=1, progress=False)  # frozen actor: no RL step
+    snap = torch.load(long / "bootstrap_policy.pt", weights_only=True)["actor"]
+    stopped = torch.load(short / "policy.pt", weights_only=True)["actor"]
+    final = torch.load(long / "policy.pt", weights_only=True)["actor"]
+    assert all(torch.equal(snap[k], stopped[k]) for k in snap)
+    assert any(not torch.equal(snap[k], final[k]) for k in snap)  # RL moved the actor on
 
 
 def test_ctrl_c_stops_after_the_episode_with_a_usable_checkpoint(tmp_path, monkeypatch) -> None:

@@ -525,6 +525,10 @@ def evaluate(
     progress: bool = True,
     source: Mapping[str, Any] | None = None,
     torch_threads: int = 1,
+    workers: int = 1,
+    chunk: int = 0,
+    isolate: bool = False,
+    cancel: Any = None,
 ) -> EvalResult:
     """Evaluate ``policy`` under the protocol; the env comes from ``env_factory(obs_mode, cfg)``.
 
@@ -534,8 +538,21 @@ def evaluate(
     One observation at a time gains nothing from more, and on a small machine they contend with
     the env's native threads (measured: a small actor's act() 46 ms with 2 threads under load,
     0.7 ms with 1).
+
+    ``workers`` > 1: the trials run in that many processes (spawn context; each with one torch
+    thread and ``RAYON_NUM_THREADS=1``, its own env, and a copy of the policy, which must
+    pickle, as must ``env_factory``), in chunks of ``chunk`` trials (0: about 4 chunks per
+    worker and object). Every trial is a function of its own seeds and initial error (common
+    random numbers), so the table is the same for any number of workers
+    (``tests/test_evaluation.py``). ``isolate``: use the worker processes even for one worker
+    (``reproduce`` runs an evaluation beside a training that way, without sharing its GIL).
+    ``cancel``: a ``threading.Event``; once set, a parallel evaluation stops its workers and
+    raises KeyboardInterrupt (a background evaluation must not outlive a Ctrl-C). The workers
+    ignore SIGINT themselves: the parent decides.
     """
     cfg = config or EvalConfig()
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
     pname = name or getattr(policy, "name", None) or type(policy).__name__
     obs_mode = cfg.obs_mode or policy_obs_mode(policy)
     factory = env_factory or make_env
@@ -543,35 +560,18 @@ def evaluate(
         sample_trials(o, cfg.trials, cfg.seed, cfg.xy_range, cfg.theta_range) for o in cfg.objects
     ]
     t0 = time.perf_counter()
-    restore_threads = _limit_torch_threads(torch_threads)
-    env = factory(obs_mode, cfg)
-    records: list[TrialRecord] = []
     bar = _progress(len(plans) * cfg.trials, f"eval {pname}", progress)
     try:
-        for plan in plans:
-            ok = 0
-            for i in range(cfg.trials):
-                rec = run_trial(
-                    env,
-                    policy,
-                    pname,
-                    plan.object,
-                    i,
-                    plan.errors[i],
-                    int(plan.env_seeds[i]),
-                    int(plan.policy_seeds[i]),
-                    cfg,
-                )
-                records.append(rec)
-                ok += rec.success
-                bar.update(1)
-                bar.set_postfix_str(f"{plan.object} {100.0 * ok / (i + 1):.1f}%", refresh=False)
+        if workers > 1 or isolate:
+            records = _evaluate_parallel(
+                policy, pname, plans, cfg, obs_mode, factory, workers, chunk, bar, cancel
+            )
+        else:
+            records = _evaluate_serial(
+                policy, pname, plans, cfg, obs_mode, factory, torch_threads, bar
+            )
     finally:
         bar.close()
-        close = getattr(env, "close", None)
-        if callable(close):
-            close()
-        restore_threads()
     per_obj = [
         ObjectResult.from_trials(pname, p.object, [r for r in records if r.object == p.object])
         for p in plans
@@ -583,6 +583,157 @@ def evaluate(
         trials=records,
         source=dict(source or {}),
         wall_s=time.perf_counter() - t0,
+    )
+
+
+def _run_trials(
+    env: Any,
+    policy: Any,
+    pname: str,
+    plan: TrialPlan,
+    indices: Iterable[int],
+    cfg: EvalConfig,
+) -> Iterable[TrialRecord]:
+    for i in indices:
+        yield run_trial(
+            env,
+            policy,
+            pname,
+            plan.object,
+            i,
+            plan.errors[i],
+            int(plan.env_seeds[i]),
+            int(plan.policy_seeds[i]),
+            cfg,
+        )
+
+
+def _evaluate_serial(
+    policy: Any,
+    pname: str,
+    plans: Sequence[TrialPlan],
+    cfg: EvalConfig,
+    obs_mode: str,
+    factory: EnvFactory,
+    torch_threads: int,
+    bar: Any,
+) -> list[TrialRecord]:
+    restore_threads = _limit_torch_threads(torch_threads)
+    env = factory(obs_mode, cfg)
+    records: list[TrialRecord] = []
+    try:
+        for plan in plans:
+            ok = 0
+            for n, rec in enumerate(_run_trials(env, policy, pname, plan, range(cfg.trials), cfg)):
+                records.append(rec)
+                ok += rec.success
+                bar.update(1)
+                bar.set_postfix_str(f"{plan.object} {100.0 * ok / (n + 1):.1f}%", refresh=False)
+    finally:
+        close = getattr(env, "close", None)
+        if callable(close):
+            close()
+        restore_threads()
+    return records
+
+
+# Per-process state of an evaluation worker (set by _worker_init).
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(policy: Any, pname: str, cfg: EvalConfig, obs_mode: str, factory: Any) -> None:
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    # One thread per worker: the native pool starts on first use, torch is loaded by now if the
+    # policy needs it (unpickling it imported torch); OMP_NUM_THREADS covers a later import.
+    os.environ["RAYON_NUM_THREADS"] = "1"
+    os.environ["OMP_NUM_THREADS"] = "1"
+    _limit_torch_threads(1)
+    _WORKER.update(policy=policy, pname=pname, cfg=cfg, env=factory(obs_mode, cfg))
+
+
+def _worker_run(task: tuple[TrialPlan, list[int]]) -> list[TrialRecord]:
+    plan, indices = task
+    w = _WORKER
+    return list(_run_trials(w["env"], w["policy"], w["pname"], plan, indices, w["cfg"]))
+
+
+def _evaluate_parallel(
+    policy: Any,
+    pname: str,
+    plans: Sequence[TrialPlan],
+    cfg: EvalConfig,
+    obs_mode: str,
+    factory: EnvFactory,
+    workers: int,
+    chunk: int,
+    bar: Any,
+    cancel: Any = None,
+) -> list[TrialRecord]:
+    import multiprocessing as mp
+    import os
+
+    size = chunk if chunk > 0 else max(1, math.ceil(cfg.trials / (4 * workers)))
+    tasks = [
+        (plan, list(range(i, min(i + size, cfg.trials))))
+        for plan in plans
+        for i in range(0, cfg.trials, size)
+    ]
+    order = {p.object: k for k, p in enumerate(plans)}
+    records: list[TrialRecord] = []
+    ctx = mp.get_context("spawn")
+    # The children inherit these at start-up (one native and one OpenMP thread each); the
+    # parent's own thread pools are untouched, and its environment is restored.
+    keys = ("RAYON_NUM_THREADS", "OMP_NUM_THREADS")
+    before = {k: os.environ.get(k) for k in keys}
+    os.environ.update(dict.fromkeys(keys, "1"))
+    try:
+        pool = ctx.Pool(
+            min(workers, len(tasks)),
+            initializer=_worker_init,
+            initargs=(policy, pname, cfg, obs_mode, factory),
+        )
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    with pool:  # leaving it (normally or by an exception) terminates the workers
+        results = pool.imap_unordered(_worker_run, tasks)
+        while True:
+            try:
+                recs = results.next(timeout=0.5)
+            except StopIteration:
+                break
+            except mp.TimeoutError:
+                if cancel is not None and cancel.is_set():
+                    raise KeyboardInterrupt("evaluation cancelled") from None
+                continue
+            records.extend(recs)
+            bar.update(len(recs))
+            done = sum(r.success for r in records)
+            bar.set_postfix_str(f"{100.0 * done / len(records):.1f}%", refresh=False)
+        pool.close()
+        pool.join()
+    records.sort(key=lambda r: (order[r.object], r.trial))
+    return records
+
+
+def make_fake_env(obs_mode: str, config: EvalConfig) -> Any:
+    """The trainer's synthetic env (``tactinsert.training.fake_env``) in the protocol's env: for
+    tests and benchmarks of the evaluation machinery alone (a module-level, picklable factory)."""
+    from tactinsert.training.fake_env import FakeInsertionEnv
+
+    return FakeInsertionEnv(
+        env=config.env,
+        objects=tuple(config.objects),
+        obs_mode=obs_mode,
+        xy_range=config.xy_range,
+        theta_range=config.theta_range,
+        seed=config.seed,
     )
 
 

@@ -7,6 +7,10 @@ evaluation is skipped when its ``summary.json`` exists for the same protocol and
 checkpoint (sha256). The quick mode is the ``make demo`` job: a reduced budget that also
 evaluates the untrained bootstrap policy and prints RL*'s margin over it.
 
+Wall time only (never the table): ``workers`` evaluation processes, and ``overlap``, which
+evaluates a trained policy in one background process while the next policy trains (the trainer's
+updates are single-threaded and leave a core idle). The budget per stage is in docs/results.md.
+
 Layout of ``OUT``::
 
     reproduce.json        state: settings, finished steps, wall times
@@ -45,10 +49,12 @@ STATE_VERSION = 1
 # its own untrained bootstrap on the training objects. Sized to finish within 15 minutes on
 # the 2-core development machine (see docs/results.md for the measured wall time).
 QUICK_POLICIES: tuple[str, ...] = ("rl_star",)
-QUICK_TRIALS: int = 25  # per object
+QUICK_TRIALS: int = 50  # per object (25 until session 2: too few to tell a 10-point margin)
 # RL attempts of the quick RL*: at the trainer's own quick budget (300) RL* does not yet beat its
-# bootstrap; at 1000 it does (docs/results.md), and the demo still fits in 15 minutes.
-QUICK_RL_STAR_BUDGET: int = 1000
+# bootstrap; at 1000 the margin was +7, +10 and 0 points in three runs of slightly different
+# code (float rounding, the stop rule); at 2000 it was +20.5 (p < 1e-9) in 7 min 45 s under load
+# (docs/results.md).
+QUICK_RL_STAR_BUDGET: int = 2000
 QUICK_OBJECTS: tuple[str, ...] = paper.TRAINING_OBJECTS
 BOOTSTRAP = "bootstrap"  # the row of the untrained bootstrap (SL-initialised actor, before RL)
 
@@ -68,6 +74,14 @@ class ReproduceConfig:
     scripted: tuple[str, ...] = ("oracle",)  # reference rows (scripted policies)
     bootstrap: bool = False  # also evaluate the untrained bootstrap of RL*
     progress: bool = True
+    # Evaluation processes (``evaluate(workers=...)``); they change the wall time only, never the
+    # table (common random numbers), so they are not part of ``settings``.
+    workers: int = 1
+    # Evaluate a trained policy in one background process while the next policy trains. The
+    # trainer keeps one core busy with its single-threaded TD3 updates and leaves the other
+    # mostly idle for ~60 % of its time; the evaluation fills it. Wall time only, as ``workers``.
+    # Needs a picklable policy and env factory (spawn).
+    overlap: bool = False
 
     @classmethod
     def quick_preset(cls, out: Path | None = None, seed: int = 0) -> ReproduceConfig:
@@ -89,7 +103,7 @@ class ReproduceConfig:
         evaluation. Which rows are produced (policies, scripted, bootstrap) may change between
         invocations, so a reproduction can be grown row by row into the same folder."""
         d = asdict(self)
-        for k in ("out", "progress", "policies", "scripted", "bootstrap"):
+        for k in ("out", "progress", "policies", "scripted", "bootstrap", "workers", "overlap"):
             d.pop(k)
         d["objects"] = list(self.objects)
         return d
@@ -100,7 +114,10 @@ class State:
     """The reproduction's progress, saved atomically after every change."""
 
     def __init__(self, path: Path, settings: dict[str, Any]) -> None:
+        import threading
+
         self.path = path
+        self.lock = threading.RLock()  # a background evaluation updates it beside the training
         if path.is_file():
             data = json.loads(path.read_text())
             if data.get("settings") != _jsonable(settings):
@@ -120,24 +137,28 @@ class State:
             self.save()
 
     def save(self) -> None:
-        atomic_io.write_json(self.path, self.data)
+        with self.lock:
+            atomic_io.write_json(self.path, self.data)
 
     def trained(self, name: str) -> bool:
         return name in self.data["trained"]
 
     def mark_trained(self, name: str, info: dict[str, Any]) -> None:
-        self.data["trained"][name] = info
-        self.save()
+        with self.lock:
+            self.data["trained"][name] = info
+            self.save()
 
     def add_wall(self, kind: str, name: str, seconds: float) -> None:
         """Accumulate wall time per step over invocations (interrupted ones included)."""
-        w = self.data.setdefault("wall_s", {}).setdefault(kind, {})
-        w[name] = w.get(name, 0.0) + seconds
-        self.save()
+        with self.lock:
+            w = self.data.setdefault("wall_s", {}).setdefault(kind, {})
+            w[name] = w.get(name, 0.0) + seconds
+            self.save()
 
     def mark_evaluated(self, name: str, info: dict[str, Any]) -> None:
-        self.data["evaluated"][name] = info
-        self.save()
+        with self.lock:
+            self.data["evaluated"][name] = info
+            self.save()
 
 
 def _jsonable(d: Any) -> Any:
@@ -238,14 +259,19 @@ def reproduce(
         )
         return run
 
-    def evaluate_one(row: str, spec: str | Path) -> EvalResult:
+    def evaluate_one(row: str, spec: str | Path, background: bool = False) -> EvalResult:
         edir = out / "eval" / row
         sha = _sha_of(spec)
         if _evaluation_done(edir, ecfg, sha):
             log(f"[reproduce] {row}: evaluated (skipped)")
             return load_result(edir)
-        log(f"[reproduce] {row}: evaluating {cfg.trials} trials x {len(cfg.objects)} objects")
+        where = "in the background, beside the next training" if background else ""
+        log(
+            f"[reproduce] {row}: evaluating {cfg.trials} trials x {len(cfg.objects)} objects"
+            + (f" {where}" if where else "")
+        )
         policy, _, source = load_fn(spec)
+        workers = 1 if background else cfg.workers
         t0 = time.perf_counter()
         try:
             res = evaluate(
@@ -253,30 +279,74 @@ def reproduce(
                 ecfg,
                 name=row,
                 env_factory=env_factory,
-                progress=cfg.progress,
+                progress=cfg.progress and not background,
                 source={**source, "sha256": sha if sha else source.get("sha256")},
+                workers=workers,
+                isolate=background,
+                cancel=cancel if background else None,
             )
         finally:
             state.add_wall("evaluate", row, time.perf_counter() - t0)
         res.write(edir)
-        state.mark_evaluated(row, {"dir": str(edir), "wall_s": res.wall_s})
+        state.mark_evaluated(
+            row,
+            {"dir": str(edir), "wall_s": res.wall_s, "workers": workers, "background": background},
+        )
+        if background:
+            log(f"[reproduce] {row}: evaluated in the background ({res.wall_s:.0f} s)")
         return res
 
-    # Train and evaluate each policy in turn (partial tables are useful during a long run).
-    for name in cfg.policies:
-        runs[name] = train_one(name, cfg.train_configs.get(name, name), cfg.budgets.get(name))
-        results.append(evaluate_one(name, runs[name]))
-        if name == "rl_star" and cfg.bootstrap:
-            # The untrained bootstrap of RL*: a snapshot the trainer kept, else the same config
-            # and seed stopped after one attempt, while the actor is still frozen, so that its
-            # actor is exactly the SL-bootstrapped one the RL* run started from.
-            boot = find_bootstrap_snapshot(runs[name]) or train_one(
-                BOOTSTRAP, cfg.train_configs.get(name, name), 1
-            )
-            results.append(evaluate_one(BOOTSTRAP, boot))
-        atomic_io.write_text(out / "table_i.md", comparison_markdown(results, cfg, runs))
-    for s in cfg.scripted:
-        results.append(evaluate_one(s, s))
+    # One background evaluation at a time, beside the foreground training (``cfg.overlap``).
+    import threading
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    executor = ThreadPoolExecutor(max_workers=1) if cfg.overlap else None
+    cancel = threading.Event()  # set on an exception (Ctrl-C): the background evaluation stops
+    slots: list[EvalResult | Future] = []
+
+    def needs_training(names: Sequence[str]) -> bool:
+        return any(not state.trained(n) for n in names)
+
+    def schedule(row: str, spec: str | Path, training_follows: bool) -> None:
+        if executor is not None and training_follows:
+            slots.append(executor.submit(evaluate_one, row, spec, True))
+        else:
+            slots.append(evaluate_one(row, spec))
+
+    def finished() -> list[EvalResult]:
+        """The evaluations done so far, in row order (for the partial table)."""
+        return [
+            r.result() if isinstance(r, Future) else r
+            for r in slots
+            if not isinstance(r, Future) or r.done()
+        ]
+
+    try:
+        # Train and evaluate each policy in turn (partial tables are useful during a long run).
+        for k, name in enumerate(cfg.policies):
+            runs[name] = train_one(name, cfg.train_configs.get(name, name), cfg.budgets.get(name))
+            later = list(cfg.policies[k + 1 :])
+            with_boot = name == "rl_star" and cfg.bootstrap
+            # The untrained bootstrap of RL*: the snapshot the trainer keeps, else the same
+            # config and seed stopped after one attempt, while the actor is still frozen, so
+            # that its actor is exactly the SL-bootstrapped one the RL* run started from.
+            boot = find_bootstrap_snapshot(runs[name]) if with_boot else None
+            boot_run = with_boot and boot is None and not state.trained(BOOTSTRAP)
+            schedule(name, runs[name], boot_run or needs_training(later))
+            if with_boot:
+                if boot is None:
+                    boot = train_one(BOOTSTRAP, cfg.train_configs.get(name, name), 1)
+                schedule(BOOTSTRAP, boot, needs_training(later))
+            atomic_io.write_text(out / "table_i.md", comparison_markdown(finished(), cfg, runs))
+        for s in cfg.scripted:
+            schedule(s, s, False)
+        results = [r.result() if isinstance(r, Future) else r for r in slots]
+    except BaseException:
+        cancel.set()
+        raise
+    finally:
+        if executor is not None:
+            executor.shutdown(wait=True, cancel_futures=True)
 
     table_md = comparison_markdown(results, cfg, runs, wall_line(state))
     paths: dict[str, Path] = {}

@@ -94,7 +94,12 @@ def channel_stats(obs: torch.Tensor, channel_axis: int) -> tuple[torch.Tensor, t
 
 
 class FrameCNN(nn.Module):
-    """Per-frame encoder: 4 conv layers (kernels 5, 3, 3, 3) and a linear layer to ``features``."""
+    """Per-frame encoder: 4 conv layers (kernels 5, 3, 3, 3) and a linear layer to ``features``.
+
+    All frames of a batch (B x T of them) go through it as one batch of images."""
+
+    # A class-wide switch; the update-speed bench turns it off for its baseline.
+    channels_last: bool = True
 
     def __init__(self, spec: ActorSpec) -> None:
         super().__init__()
@@ -112,6 +117,11 @@ class FrameCNN(nn.Module):
         self.fc = nn.Sequential(nn.Linear(n, spec.features), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # channels_last lets oneDNN use its blocked NHWC kernels: about 25 % less CPU time for
+        # the forward and backward of the paper's CNN on 768 frames (docs/benchmarks.md,
+        # Training). Same function; float rounding differs at the 1e-7 level.
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         return self.fc(self.conv(x).flatten(1))
 
 

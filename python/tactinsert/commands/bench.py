@@ -1,4 +1,5 @@
-"""``tactinsert bench``: benchmarks of the learning side (``td3-pendulum``, ``train-speed``).
+"""``tactinsert bench``: benchmarks of the learning side (``td3-pendulum``, ``train-speed``,
+``update-speed``).
 
 The last printed line is one JSON object.
 """
@@ -11,8 +12,8 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: td3-pendulum, train-speed")
-    p.add_argument("name", choices=("td3-pendulum", "train-speed"))
+    p = sub.add_parser("bench", help="benchmarks: td3-pendulum, train-speed, update-speed")
+    p.add_argument("name", choices=("td3-pendulum", "train-speed", "update-speed"))
     p.add_argument("--steps", type=int, default=20_000, help="td3-pendulum: env steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
@@ -30,6 +31,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="train-speed: include the bootstrap (off: time the RL loop alone)",
     )
     p.add_argument("--out", type=Path, default=None, help="train-speed: run folder")
+    p.add_argument(
+        "--updates", type=int, default=10, help="update-speed: rounds of 2 updates per variant"
+    )
+    p.add_argument(
+        "--done-fraction",
+        type=float,
+        default=0.42,
+        help="update-speed: share of terminal transitions in the replay (RL* run: 0.42)",
+    )
     p.set_defaults(func=run)
 
 
@@ -43,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(threads)
     if args.name == "td3-pendulum":
         return _pendulum(args)
+    if args.name == "update-speed":
+        return _update_speed(args)
     return _train_speed(args)
 
 
@@ -74,6 +86,7 @@ def _pendulum(args: argparse.Namespace) -> int:
 def _train_speed(args: argparse.Namespace) -> int:
     """Wall time per 1000 RL attempts (env vs updates) of a config, measured on a short run."""
     import dataclasses
+    import os
     import tempfile
     import time
 
@@ -96,9 +109,9 @@ def _train_speed(args: argparse.Namespace) -> int:
         ),
     )
     out = args.out or Path(tempfile.mkdtemp(prefix="tactinsert-speed-"))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     train(cfg, out, seed=args.seed, budget=args.attempts, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     ck = load_checkpoint(out / "checkpoint.pt")
     sec, n = ck["counters"]["seconds"], ck["counters"]["attempts_total"]
     per_k = {k: sec[k] / n * 1000 for k in ("env", "update")}
@@ -122,7 +135,84 @@ def _train_speed(args: argparse.Namespace) -> int:
                 "bootstrap_seconds": round(sec["bootstrap"], 2),
                 "other_seconds": round(other, 2),
                 "estimated_minutes_3000_attempts_rl_loop": round(est_3000 / 60, 1),
+                "wall_seconds": round(wall, 1),
+                "cpu_seconds": round(cpu, 1),  # this process (its native threads included)
+                "updates": int(ck["agent"]["updates"]),
+                "cpu_seconds_per_update": round(
+                    ck["counters"]["cpu_seconds"]["update"] / max(1, ck["agent"]["updates"]), 3
+                ),
+                "wall_seconds_per_update": round(sec["update"] / max(1, ck["agent"]["updates"]), 3),
+                "env_cpu_seconds_per_1000": round(
+                    ck["counters"]["cpu_seconds"]["env"] / n * 1000, 2
+                ),
+                "loadavg_1min": round(os.getloadavg()[0], 2),
                 "rl_loop_fits_30_min": est_3000 < 1800,
+            }
+        )
+    )
+    return 0
+
+
+def _update_speed(args: argparse.Namespace) -> int:
+    """One TD3 update of the paper's tactile actor (batch 64, flow replay in float16): the plain
+    formulation (target actor on every row, NCHW convolutions) beside ours (target actor on the
+    non-terminal rows only, channels_last convolutions), alternating in one process."""
+    import os
+    import time
+
+    import numpy as np
+    import torch
+
+    from tactinsert.agents.networks import ActorSpec, FrameCNN, TwinCritic, build_actor
+    from tactinsert.agents.replay import ReplayBuffer
+    from tactinsert.agents.td3 import TD3, TD3Config
+
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    spec = ActorSpec()
+    agent = TD3(build_actor(spec), TwinCritic(3, 3), TD3Config())
+    replay = ReplayBuffer(1000, spec.obs_shape, 3, 3, "flow")
+    while len(replay) < 900:
+        replay.start_episode(rng.normal(size=spec.obs_shape).astype(np.float32), rng.normal(size=3))
+        while True:
+            done = bool(rng.uniform() < args.done_fraction)
+            obs = rng.normal(size=spec.obs_shape).astype(np.float32)
+            replay.add(rng.uniform(-1, 1, 3), 1.0, obs, rng.normal(size=3), done)
+            if done or len(replay) >= 900:
+                break
+    variants = {
+        "plain": (False, agent.update_reference),
+        "ours": (True, agent.update),
+    }
+    times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
+    for rep in range(args.updates + 1):
+        for name, (cl, fn) in variants.items():
+            FrameCNN.channels_last = cl
+            # policy_delay updates per turn: each variant gets its share of actor steps.
+            batches = [replay.sample(64, rng) for _ in range(agent.cfg.policy_delay)]
+            t, c = time.perf_counter(), time.process_time()
+            for batch in batches:
+                fn(batch)
+            if rep > 0:  # the first round warms up oneDNN's kernels
+                n = len(batches)
+                times[name].append(((time.perf_counter() - t) / n, (time.process_time() - c) / n))
+    FrameCNN.channels_last = True
+    res = {k: np.asarray(v).mean(0) for k, v in times.items()}
+    for k, (w, c) in res.items():
+        print(f"{k:>6}: {w * 1e3:7.1f} ms wall, {c * 1e3:7.1f} ms CPU per update")
+    print(
+        json.dumps(
+            {
+                "bench": "update-speed",
+                "torch_threads": torch.get_num_threads(),
+                "updates_per_variant": args.updates,
+                "done_fraction": args.done_fraction,
+                "plain_ms_wall": round(float(res["plain"][0]) * 1e3, 1),
+                "plain_ms_cpu": round(float(res["plain"][1]) * 1e3, 1),
+                "ours_ms_wall": round(float(res["ours"][0]) * 1e3, 1),
+                "ours_ms_cpu": round(float(res["ours"][1]) * 1e3, 1),
+                "speedup_cpu": round(float(res["plain"][1] / res["ours"][1]), 2),
+                "loadavg_1min": round(os.getloadavg()[0], 2),
             }
         )
     )

@@ -61,6 +61,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="extra env kwarg (VALUE parsed as JSON, else a string), e.g. decide_by=truth",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes running trials in parallel (1 torch and 1 native thread each); the "
+        "table is the same for any N (default 1; 2 on this 2-core machine)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -100,7 +107,16 @@ def run(args: argparse.Namespace) -> int:
         env_kwargs=parse_env_opts(args.env_opt),
     )
     policy, name, source = load_any(args.policy)
-    res = evaluate(policy, cfg, name=name, progress=not args.no_progress, source=source)
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected >= 1, got {args.workers}")
+    res = evaluate(
+        policy,
+        cfg,
+        name=name,
+        progress=not args.no_progress,
+        source=source,
+        workers=args.workers,
+    )
     out = args.out or default_out(args.policy, args.seed)
     paths = res.write(out)
     print(markdown_table([res], with_paper=True))

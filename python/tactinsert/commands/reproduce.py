@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -30,6 +31,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="comma-separated subset of rl_star,sl,rl_no_curriculum,rl_rgb,rl_ft (default all)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="evaluation processes (default: the number of cores); the table does not depend on it",
+    )
+    p.add_argument(
+        "--overlap",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="evaluate each policy in one background process while the next one trains "
+        "(default on; the trainer leaves a core idle during its updates)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -51,6 +65,10 @@ def run(args: argparse.Namespace) -> int:
                 f"--policies: unknown {bad}; expected from {', '.join(paper.POLICIES)}"
             )
         cfg.policies = names
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected >= 1, got {args.workers}")
+    cfg.workers = args.workers
+    cfg.overlap = args.overlap
     cfg.progress = not args.no_progress
     t0 = time.perf_counter()
     res = reproduce(cfg)

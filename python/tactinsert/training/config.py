@@ -19,6 +19,7 @@ from typing import Any
 
 from tactinsert.agents.sl import RegressionConfig
 from tactinsert.agents.td3 import TD3Config
+from tactinsert.reward import RewardConfig
 
 TRAINING_OBJECTS = ("cylinder", "hexagon", "ellipse", "cuboid")
 
@@ -73,21 +74,97 @@ class BootstrapConfig:
     regression: RegressionConfig = field(default_factory=RegressionConfig)
 
 
+# -- the curriculum's stop rule, derived from the reward ------------------------------------
+#
+# The paper's rule: a stage ends when the mean reward of the last 30 episodes is above a
+# threshold and their std is below one. The paper gives neither the threshold nor the unit of e;
+# at our reward scale (``tactinsert.reward``: e = ||(x / 1 mm, y / 1 mm, theta / 1 deg)||, P = 1,
+# R_s = 10, alpha = 1 on success, else 0) both numbers follow from the reward's definition:
+#
+# 1. An episode's return telescopes. The env makes the first attempt inside ``reset`` (no reward),
+#    so an episode of k attempts has k - 1 steps and
+#        G = sum_t (e_{t-1} - e_t - P + alpha_t R_s) = (e_0 - e_K) - (k - 1) P + R_s [success],
+#    with e_0 the initial error and e_K the error at the last attempt.
+# 2. Threshold. A policy that inserts every time in k* attempts without making the error worse
+#    (e_K <= e_0) earns at least R_s - (k* - 1) P. With k* = 3 (the paper's RL* needs 2.3-5.4,
+#    3.6 on average over the training objects) that is 10 - 2 = 8.0. A failure earns at most
+#    e_0 - 12 - (k - 1) P when it leaves the bounds and e_0 - e_K - 14 P at truncation: about -15
+#    (measured: -11 to -18 per stage, docs/benchmarks.md), so one failure in a window of 30 lowers
+#    the mean by about 0.8; mean > 8 asks for (nearly) no failures and few attempts.
+# 3. Std. In the paper's (presumably SI) units the shaping term e_0 - e_K is negligible beside P
+#    and R_s, so "std below one" meant: every episode of the window succeeded and the number of
+#    attempts varied by less than one (one P). Here the shaping term is not negligible: e_0 of
+#    the training errors (x, y uniform in +-6 mm, theta in +-10 deg) has mean 7.20 and std 2.33,
+#    a spread no policy controls. The same condition at our scale is therefore
+#        std(G) < sqrt((1 P)^2 + Var(e_0) + Var(e_K)) <= sqrt(P^2 + 2 Var(e_0)) = 3.45
+#    (e_K is at most as spread as e_0; the measured std of successful episodes at a fixed number
+#    of attempts is 2.5-3.2 per stage). One failure in 30 episodes already gives a std of about
+#    25 sqrt(1/30 * 29/30) = 4.5, so the std condition keeps the paper's meaning: no failure in
+#    the window, stable attempts.
+# 4. Episodes that end at the reset attempt (the object went in, or physics blew up, before the
+#    policy acted) have G = 0 whatever the policy; they are 19-61 % of the episodes per stage of
+#    the full RL* run and would pin the mean near zero and the std near 5. The rule looks only at
+#    episodes in which the policy acted (``Curriculum.record(..., acted=...)``); their attempts
+#    still count toward the stage budget.
+# tests/test_training.py checks the rule against synthetic episodes built with tactinsert.reward:
+# it fires for a policy inserting in 2-3 attempts and does not for one with 15 % failures or
+# one that needs 8-10 attempts.
+
+TARGET_ATTEMPTS = 3  # k*: attempts per successful episode the stop rule asks for
+
+
+def initial_error_moments(
+    xy_range: float, theta_range: float, reward: RewardConfig | None = None, n: int = 60
+) -> tuple[float, float]:
+    """Mean and std of e_0 for errors uniform in [-xy, xy]^2 x [-theta, theta] (SI), by the
+    midpoint rule on an n^3 grid (deterministic; 1e-3 accurate at n = 60)."""
+    import numpy as np
+
+    r = reward or RewardConfig()
+    u = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+    x = u * xy_range / r.xy_unit
+    t = u * theta_range / r.theta_unit
+    e = np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2 + t[None, None, :] ** 2)
+    return float(e.mean()), float(e.std())
+
+
+def success_return(
+    attempts: int, reward: RewardConfig | None = None, shaping: float = 0.0
+) -> float:
+    """G of an episode that inserts at attempt ``attempts`` (the reset's attempt is 1) with
+    e_0 - e_K = ``shaping``: R_s - (attempts - 1) P + shaping."""
+    r = reward or RewardConfig()
+    return r.success_bonus - (attempts - 1) * r.penalty + shaping
+
+
+def stop_rule_max_std(
+    xy_range: float,
+    theta_range: float,
+    reward: RewardConfig | None = None,
+    attempt_spread: float = 1.0,
+) -> float:
+    """The paper's "std below one" at our reward scale: sqrt((spread P)^2 + 2 Var(e_0))."""
+    r = reward or RewardConfig()
+    _, sd = initial_error_moments(xy_range, theta_range, r)
+    return math.sqrt((attempt_spread * r.penalty) ** 2 + 2.0 * sd**2)
+
+
+STOP_THRESHOLD = success_return(TARGET_ATTEMPTS)  # 8.0
+STOP_MAX_STD = round(stop_rule_max_std(0.006, math.radians(10.0)), 2)  # 3.45
+
+
 @dataclass
 class StageConfig:
     """One curriculum stage: an env, the objects drawn in it, a stop threshold and a budget.
 
-    The paper gives no threshold value; 8.0 is ours. With ``tactinsert.reward`` (e in mm and
-    degrees, P = 1, R_s = 10) an episode that inserts in 2-3 attempts from a typical initial
-    error (e of 6-8) earns about 12-14, a failure less than 0, and one that inserts at the reset
-    attempt 0. The paper's "std below one" rarely holds at this scale (the initial error alone
-    varies by several units), so in practice the stage budgets end most stages.
+    ``threshold``: the stop rule's mean-return bound, ``STOP_THRESHOLD`` = R_s - (3 - 1) P = 8.0
+    (the derivation is above ``TARGET_ATTEMPTS``).
     """
 
     env: str
     objects: tuple[str, ...]
     budget: int | None = None  # attempts; None: no stage limit (only the total budget)
-    threshold: float = 8.0  # stop rule: mean episode reward of the last window above this ...
+    threshold: float = STOP_THRESHOLD  # stop rule: mean return of the window above this ...
 
 
 @dataclass
@@ -95,8 +172,8 @@ class CurriculumConfig:
     """The stages in order and the stop rule shared by all of them."""
 
     stages: tuple[StageConfig, ...] = ()
-    window: int = 30  # episodes in the stop rule's window (paper: 30)
-    max_std: float = 1.0  # ... and the std of those rewards below this (paper: below one)
+    window: int = 30  # episodes (in which the policy acted) in the stop rule's window (paper: 30)
+    max_std: float = STOP_MAX_STD  # ... and their std below this (paper: one; see above)
     stop_at_last_stage: bool = True  # the stop rule in the last stage ends training
 
 
@@ -128,7 +205,12 @@ class RunConfig:
     # torch intra-op threads (0: torch's default). 1 because on the shared 2-core machine two
     # threads oversubscribe the cores and an update became 2-6x slower (docs/benchmarks.md).
     torch_threads: int = 1
-    checkpoint_every: int = 10  # episodes
+    checkpoint_every: int = 10  # episodes between periodic checkpoints ...
+    # ... and at least this many seconds since the last one. A paper-sized checkpoint (networks,
+    # Adam, replay) is ~300 MB and took ~1.5 s to write; every 10 episodes of the wall stages
+    # (1.4 attempts each) that was ~140 writes, ~200 s of a 32-minute RL* run. Stage changes,
+    # Ctrl-C and the end always write one; resume is exact from any of them.
+    checkpoint_min_seconds: float = 60.0
     tensorboard: bool = True
     replay_capacity: int = 0  # transitions; 0: the budget plus the bootstrap attempts
 

@@ -1,8 +1,11 @@
 """The curriculum: stages of (env, objects) in order, each ended by the stop rule or its budget.
 
 Stop rule (paper): the mean reward of the last ``window`` episodes of the stage is above the
-stage's threshold and their standard deviation is below ``max_std``. A stage also ends when its
-attempt budget is spent. In the last stage the stop rule ends training (``done``).
+stage's threshold and their standard deviation is below ``max_std`` (both derived from the reward
+in ``tactinsert.training.config``). Only episodes in which the policy acted enter the window: one
+that ended at the reset attempt returns 0 whatever the policy. A stage also ends when its attempt
+budget is spent (all episodes count toward it). In the last stage the stop rule ends training
+(``done``).
 """
 
 from __future__ import annotations
@@ -52,11 +55,15 @@ class Curriculum:
         r = np.asarray(self.rewards)
         return bool(r.mean() > self.current.threshold and r.std() < self.cfg.max_std)
 
-    def record(self, episode_reward: float, attempts: int) -> StageEvent:
-        """Count a finished episode of the current stage; advance the stage if it is over."""
+    def record(self, episode_reward: float, attempts: int, acted: bool = True) -> StageEvent:
+        """Count a finished episode of the current stage; advance the stage if it is over.
+
+        ``acted``: the policy made at least one step (False: the episode ended at reset; its
+        attempts count toward the budget, its reward stays out of the stop rule's window)."""
         self.stage_attempts += attempts
         self.stage_episodes += 1
-        self.rewards.append(float(episode_reward))
+        if acted:
+            self.rewards.append(float(episode_reward))
         reason = ""
         if self.stop_rule():
             reason = "stop_rule"

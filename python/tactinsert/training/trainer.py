@@ -56,6 +56,7 @@ METRIC_FIELDS = (
     "actor_loss",
     "seconds_env",
     "seconds_update",
+    "acted",
 )
 # Offsets that keep the per-episode env seeds of the phases apart.
 _SEED_RL, _SEED_BOOT, _SEED_HELDOUT, _SEED_SL = 0, 1 << 20, 2 << 20, 3 << 20
@@ -190,8 +191,12 @@ class Trainer:
         self.metrics: list[dict] = []
         self.bootstrap_result: dict | None = None
         self.seconds = {"env": 0.0, "update": 0.0, "bootstrap": 0.0}
+        # Process CPU time of the RL loop's env steps and updates (all threads of this process):
+        # on the shared machine a steadier measure of the work than the wall time.
+        self.cpu_seconds = {"env": 0.0, "update": 0.0}
         self.writer: Any = None
         self.stop = _StopFlag()
+        self._last_save = time.perf_counter()
 
     # -- helpers -------------------------------------------------------------------------------
     def state_of(self, info: dict) -> np.ndarray:
@@ -301,6 +306,10 @@ class Trainer:
         self.seconds["bootstrap"] += time.perf_counter() - t0
         self.bootstrapped = True
         atomic_io.write_json(self.out / "bootstrap.json", self.bootstrap_result)
+        # The bootstrapped actor before any RL (the "untrained bootstrap" row of the demo; the
+        # same weights as this config and seed stopped after one frozen-actor episode).
+        boot = self.policy()
+        atomic_io.write_with(self.out / "bootstrap_policy.pt", lambda f: torch.save(boot, f))
         if self.writer is not None:
             for k in ("before", "after"):
                 self.writer.add_scalar(
@@ -311,11 +320,13 @@ class Trainer:
         cfg = self.cfg
         stage: StageConfig = self.curriculum.current
         frozen = self.episode < cfg.exploration.frozen_episodes
-        t_env = t_upd = 0.0
-        t = time.perf_counter()
+        t_env = t_upd = c_env = c_upd = 0.0  # wall and process CPU seconds
+        t, c = time.perf_counter(), time.process_time()
         obs, info = self._reset(_SEED_RL, self.episode, stage.env, tuple(stage.objects))
         t_env += time.perf_counter() - t
+        c_env += time.process_time() - c
         ret, attempts, success = 0.0, 0, bool(info.get("success", False))
+        steps = 0  # env.step calls: the policy acted when this is > 0
         closs: list[float] = []
         aloss: list[float] = []
         # The env makes the first attempt in reset; when it already inserted (or blew up) the
@@ -327,16 +338,18 @@ class Trainer:
             a = self.agent.act(obs)
             a = np.clip(a + self.rng.normal(0.0, cfg.exploration.noise, 3), -1.0, 1.0)
             a = a.astype(np.float32)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             obs, r, term, trunc, info = self.env.step(a)
             t_env += time.perf_counter() - t
+            c_env += time.process_time() - c
             attempts += 1
+            steps += 1
             ret += float(r)
             success = bool(info.get("success", False))
             if info.get("unstable", False):
                 break  # a physics blow-up is not a transition worth learning from
             self.replay.add(a, float(r), np.asarray(obs), self.state_of(info), bool(term))
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             if len(self.replay) >= cfg.exploration.learning_starts:
                 for _ in range(cfg.exploration.updates_per_attempt):
                     batch = self.replay.sample(cfg.td3.batch_size, self.rng)
@@ -345,10 +358,13 @@ class Trainer:
                     if "actor_loss" in out:
                         aloss.append(out["actor_loss"])
             t_upd += time.perf_counter() - t
+            c_upd += time.process_time() - c
             if term or trunc:
                 break
         self.seconds["env"] += t_env
         self.seconds["update"] += t_upd
+        self.cpu_seconds["env"] += c_env
+        self.cpu_seconds["update"] += c_upd
         attempts = int(info.get("attempts", attempts))  # the env counts the reset's attempt
         self.attempts_total += attempts
         row = {
@@ -366,6 +382,7 @@ class Trainer:
             "actor_loss": float(np.mean(aloss)) if aloss else float("nan"),
             "seconds_env": t_env,
             "seconds_update": t_upd,
+            "acted": int(steps > 0),
         }
         self.episode += 1
         return row
@@ -395,7 +412,9 @@ class Trainer:
                 if self.stop.set:
                     break
                 row = self.run_episode()
-                event = self.curriculum.record(row["reward"], row["attempts"])
+                event = self.curriculum.record(
+                    row["reward"], row["attempts"], acted=bool(row["acted"])
+                )
                 self.metrics.append(row)
                 recent.append(row)
                 self._log(row, recent)
@@ -405,7 +424,11 @@ class Trainer:
                     success=f"{np.mean([r['success'] for r in recent]):.0%}",
                     att_ep=f"{np.mean([r['attempts'] for r in recent]):.1f}",
                 )
-                if event.advanced or event.done or self.episode % cfg.run.checkpoint_every == 0:
+                periodic = (
+                    self.episode % cfg.run.checkpoint_every == 0
+                    and time.perf_counter() - self._last_save >= cfg.run.checkpoint_min_seconds
+                )
+                if event.advanced or event.done or periodic:
                     if event.advanced or event.done:
                         bar.write(
                             f"stage {row['stage']} ({row['env']}) ended by {event.reason} "
@@ -516,12 +539,14 @@ class Trainer:
                 "bootstrapped": self.bootstrapped,
                 "finished": self.finished,
                 "seconds": dict(self.seconds),
+                "cpu_seconds": dict(self.cpu_seconds),
             },
             "metrics": list(self.metrics),
             "bootstrap": self.bootstrap_result,
         }
 
     def save(self) -> None:
+        self._last_save = time.perf_counter()
         ck = self.checkpoint()
         atomic_io.write_with(self.out / "checkpoint.pt", lambda f: torch.save(ck, f))
         atomic_io.write_with(self.out / "policy.pt", lambda f: torch.save(ck["policy"], f))
@@ -544,6 +569,7 @@ class Trainer:
         self.bootstrapped = bool(c["bootstrapped"])
         self.finished = bool(c["finished"])
         self.seconds = dict(c["seconds"])
+        self.cpu_seconds = dict(c.get("cpu_seconds", {"env": 0.0, "update": 0.0}))
         self.metrics = list(ck["metrics"])
         self.bootstrap_result = ck["bootstrap"]
 
@@ -644,6 +670,7 @@ def summary(trainer: Trainer) -> dict[str, Any]:
         "curriculum_history": trainer.curriculum.history,
         "success_rate_last_30": float(np.mean([r["success"] for r in m[-30:]])) if m else None,
         "seconds": trainer.seconds,
+        "cpu_seconds": trainer.cpu_seconds,
         "bootstrap": None
         if trainer.bootstrap_result is None
         else {k: v for k, v in trainer.bootstrap_result.items() if k != "epoch_losses"},
