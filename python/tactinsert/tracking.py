@@ -63,6 +63,11 @@ class TrackerConfig:
     slip_since_first: bool = True
     """Judge slip on the motion since the sequence's first frame (the onset of contact, as
     Dong et al.), so that the grasp's indentation is not slip; False: since the reference."""
+    recover_jumps: bool = True
+    """Recover from a jump of the whole grid between two frames (a gel springing back): where a
+    frame's motion exceeds 0.15 spacing or a quarter of the markers are lost, the frame is also
+    tracked from the grid's best translation, the lattice vectors around it and the reference
+    grid, and of the solutions that track about as many markers the least-motion one is kept."""
 
     def to_native(self) -> dict[str, Any]:
         """The fields as the dict ``_native`` expects."""

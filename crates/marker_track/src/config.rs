@@ -49,6 +49,13 @@ pub struct TrackerConfig {
     /// of contact, as Dong et al. do, so that the grasp's indentation is not slip) instead of
     /// since the reference frame. Contact is always judged against the reference. Default true.
     pub slip_since_first: bool,
+    /// Recover from a jump of the whole grid between two frames (a gel springing back): where
+    /// a frame's motion or losses are large (over 0.15 spacing per frame, or a quarter of the
+    /// markers lost), the frame is also tracked from the grid's best translation, the lattice
+    /// vectors around it and the reference grid, and of the solutions that track about as
+    /// many markers the one with the least motion is kept (see `Tracker::recover_jump`).
+    /// Default true.
+    pub recover_jumps: bool,
 }
 
 impl Default for TrackerConfig {
@@ -71,6 +78,7 @@ impl Default for TrackerConfig {
             slip_residual_px: 1.0,
             slip_count: 6,
             slip_since_first: true,
+            recover_jumps: true,
         }
     }
 }

@@ -118,6 +118,7 @@ const CONFIG_KEYS: &[&str] = &[
     "slip_residual_px",
     "slip_count",
     "slip_since_first",
+    "recover_jumps",
 ];
 
 /// Builds a `TrackerConfig` from a dict of its fields (missing keys keep their defaults).
@@ -170,6 +171,11 @@ fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig>
             "slip_since_first" => {
                 c.slip_since_first = v.extract::<bool>().map_err(|_| {
                     PyTypeError::new_err("config.slip_since_first: expected True or False")
+                })?
+            }
+            "recover_jumps" => {
+                c.recover_jumps = v.extract::<bool>().map_err(|_| {
+                    PyTypeError::new_err("config.recover_jumps: expected True or False")
                 })?
             }
             _ => {
