@@ -226,6 +226,27 @@ struct PyTracker {
     channels: usize,
 }
 
+impl PyTracker {
+    /// Checks a frame sequence `frames` ((F, H, W, 3) or (F, H, W) uint8, frames of the
+    /// reference's size); returns it with its number of frames and of channels.
+    fn sequence<'py>(
+        &self,
+        frames: &Bound<'py, PyAny>,
+    ) -> PyResult<(PyReadonlyArrayDyn<'py, u8>, usize, usize)> {
+        let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
+        let shape = a.shape().to_vec();
+        let (h, w, c) = image_dims("frames", &shape, 1)?;
+        let (th, tw) = (self.inner.height(), self.inner.width());
+        if (h, w) != (th, tw) {
+            return Err(PyValueError::new_err(format!(
+                "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
+                 {shape:?}"
+            )));
+        }
+        Ok((a, shape[0], c))
+    }
+}
+
 #[pymethods]
 impl PyTracker {
     /// Detects the reference markers of `frame` ((H, W, 3) or (H, W) uint8).
@@ -304,18 +325,8 @@ impl PyTracker {
         py: Python<'py>,
         frames: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
-        let shape = a.shape().to_vec();
-        let (h, w, c) = image_dims("frames", &shape, 1)?;
-        let (th, tw) = (self.inner.height(), self.inner.width());
-        if (h, w) != (th, tw) {
-            return Err(PyValueError::new_err(format!(
-                "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
-                 {shape:?}"
-            )));
-        }
+        let (a, n, c) = self.sequence(frames)?;
         let data = a.as_slice()?;
-        let n = shape[0];
         let out = py
             .detach(|| self.inner.track(data, n, c, true))
             .map_err(validate::value_error)?;
@@ -330,18 +341,8 @@ impl PyTracker {
         frames: &Bound<'py, PyAny>,
         state: &Bound<'py, PyTrackState>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
-        let shape = a.shape().to_vec();
-        let (h, w, c) = image_dims("frames", &shape, 1)?;
-        let (th, tw) = (self.inner.height(), self.inner.width());
-        if (h, w) != (th, tw) {
-            return Err(PyValueError::new_err(format!(
-                "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
-                 {shape:?}"
-            )));
-        }
+        let (a, n, c) = self.sequence(frames)?;
         let data = a.as_slice()?;
-        let n = shape[0];
         let st = state.get();
         let out = py
             .detach(|| {
