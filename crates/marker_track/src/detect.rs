@@ -713,15 +713,8 @@ mod tests {
     use super::*;
 
     fn noise(n: usize, seed: u64) -> Vec<u8> {
-        let mut state = seed;
-        (0..n)
-            .map(|_| {
-                state = state
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (state >> 56) as u8
-            })
-            .collect()
+        let mut rng = crate::synth::Rng::new(seed);
+        (0..n).map(|_| (rng.next_u64() >> 56) as u8).collect()
     }
 
     /// The column-sum background equals block means computed pixel by pixel, and the

@@ -286,13 +286,8 @@ mod tests {
     /// displacements and lost markers, grids of every size (padding), and all markers lost.
     #[test]
     fn resample_matches_scalar() {
-        let mut state = 99u64;
-        let mut next = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 33) as u32) as f32 / u32::MAX as f32 * 2.0
-        };
+        let mut rng = crate::synth::Rng::new(99);
+        let mut next = move || rng.uniform();
         for (rows, cols, k, m) in [(24, 32, 6, 300), (5, 3, 4, 17), (1, 1, 1, 1), (7, 9, 6, 40)] {
             let pts: Vec<[f32; 2]> = (0..m).map(|_| [320.0 * next(), 240.0 * next()]).collect();
             let fi = FlowInterp::new(&pts, 32.0, 640, 480, rows, cols, k);

@@ -1627,13 +1627,8 @@ mod tests {
     #[test]
     fn darkest_matches_pixel_by_pixel() {
         let (w, h) = (83usize, 47usize);
-        let mut state = 777u64;
-        let mut next = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 33) as u32
-        };
+        let mut rng = crate::synth::Rng::new(777);
+        let mut next = move || (rng.next_u64() >> 32) as u32;
         for c in [1usize, 3] {
             let data: Vec<u8> = (0..w * h * c).map(|_| next() as u8).collect();
             let f = Frame::new(&data, w, h, c).unwrap();
@@ -1681,13 +1676,8 @@ mod tests {
     #[test]
     fn fast_accumulators_match_the_general_one() {
         let (w, h) = (97usize, 61usize);
-        let mut state = 12345u64;
-        let mut next = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 33) as u32
-        };
+        let mut rng = crate::synth::Rng::new(12345);
+        let mut next = move || (rng.next_u64() >> 32) as u32;
         for c in [1usize, 3] {
             let data: Vec<u8> = (0..w * h * c).map(|_| next() as u8).collect();
             let f = Frame::new(&data, w, h, c).unwrap();
