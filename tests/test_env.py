@@ -143,7 +143,8 @@ def test_options_switch_env_and_object_without_recompiling() -> None:
 
 
 def test_unstable_physics_ends_the_episode_with_a_flag() -> None:
-    ph = dataclasses.replace(scenes.GraspPhysics(), timestep=0.05, k_normal=8e6)
+    # a stiff grasp at a 50 ms step blows up at the first contact (blocked at 5 mm)
+    ph = dataclasses.replace(scenes.GraspPhysics(), timestep=0.05, k_normal=8e6, k_shear=3e6)
     env = InsertionEnv(env="hole", objects="cuboid", physics=ph, **CHEAP)
     obs, info = env.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
     assert info["unstable"] and not info["success"]

@@ -29,7 +29,7 @@ def _inside_box(p: np.ndarray, box: tuple) -> bool:
 @pytest.mark.parametrize("obj", OBJS)
 def test_hole_is_the_grown_footprint(obj: str) -> None:
     """Points inside the grown outline are free; points 0.5 mm outside it are in the plate."""
-    c = scenes.CLEARANCE["hole"]
+    c = scenes.side_gap("hole")
     grown = objects.footprint(obj, offset=c, n=scenes.HOLE_SEGMENTS)
     boxes = scenes.fixture_boxes("hole", grown)
     inner = objects.footprint(obj, offset=c - 0.0003, n=64)
@@ -38,11 +38,20 @@ def test_hole_is_the_grown_footprint(obj: str) -> None:
     assert all(any(_inside_box(p, b) for b in boxes) for p in outer)
 
 
+def test_side_gap_is_half_the_clearance_of_two_sided_fixtures() -> None:
+    # the paper's 3 mm clearance is across the opening: 1.5 mm each side; one-sided walls 1 mm
+    assert scenes.side_gap("hole") == pytest.approx(0.0015)
+    assert scenes.side_gap("u_wall") == pytest.approx(0.0015)
+    assert scenes.side_gap("line_wall") == scenes.side_gap("corner_wall") == pytest.approx(0.001)
+    with pytest.raises(ValueError, match="env"):
+        scenes.side_gap("peg")
+
+
 @pytest.mark.parametrize("env", ["line_wall", "corner_wall", "u_wall"])
 def test_walls_sit_at_the_clearance(env: str) -> None:
     fp = objects.footprint("cuboid")
     boxes = scenes.fixture_boxes(env, fp)
-    c = scenes.CLEARANCE[env]
+    c = scenes.side_gap(env)
     xmax, ymax, ymin = fp[:, 0].max(), fp[:, 1].max(), fp[:, 1].min()
     # +x wall's face, and the free directions
     assert _inside_box(np.array([xmax + c + 1e-4, 0.0]), boxes[0])
@@ -140,18 +149,22 @@ def test_rotation_blocks_the_paper_box_in_the_hole(robots: dict[str, MujocoRobot
 def test_mirror_in_grasp_rotation_flips(robots: dict[str, MujocoRobot], env: str) -> None:
     """Flip the x error: the in-plane rotation (about the pads' normal) flips sign."""
     for obj in ("cuboid", "cylinder", "ellipse"):
-        plus = _attempt(robots[env], obj, (0.005, 0.0, 0.0)).deflection[-1]
-        minus_err = (-0.005, 0.0, 0.0) if env == "hole" else None
-        if minus_err is None:  # u_wall is open at -x: mirror across y instead (+y and -y walls)
+        if env == "u_wall":  # open at -x: mirror across y instead (+y and -y walls)
             a = _attempt(robots[env], obj, (0.0, 0.005, 0.0)).deflection[-1]
             b = _attempt(robots[env], obj, (0.0, -0.005, 0.0)).deflection[-1]
             assert abs(a[4]) > math.radians(0.2)  # tilt between the pads (about hand x)
             assert a[4] == pytest.approx(-b[4], rel=0.05, abs=1e-4)
             continue
-        minus = _attempt(robots[env], obj, minus_err).deflection[-1]
-        assert abs(plus[5]) > math.radians(0.1)
-        assert plus[5] == pytest.approx(-minus[5], rel=0.1, abs=1e-4)
-        assert plus[1] == pytest.approx(-minus[1], rel=0.1, abs=1e-5)
+        # blocked at 4, 5 and 6 mm: the rotation's size and sign depend on where the bottom
+        # lands on the plate's edge (0.07 to 2 degrees); the mirror flips it every time
+        turned = 0.0
+        for ex in (0.004, 0.005, 0.006):
+            plus = _attempt(robots[env], obj, (ex, 0.0, 0.0)).deflection[-1]
+            minus = _attempt(robots[env], obj, (-ex, 0.0, 0.0)).deflection[-1]
+            assert plus[5] == pytest.approx(-minus[5], rel=0.1, abs=1e-4), (obj, ex)
+            assert plus[1] == pytest.approx(-minus[1], rel=0.1, abs=1e-5), (obj, ex)
+            turned = max(turned, abs(plus[5]))
+        assert turned > math.radians(0.1), obj
 
 
 def test_blocked_descent_slips_at_the_grip_friction(robots: dict[str, MujocoRobot]) -> None:
@@ -200,7 +213,10 @@ def test_pad_frames_follow_the_contract(robots: dict[str, MujocoRobot]) -> None:
 
 def test_unstable_simulation_is_flagged() -> None:
     bad = MujocoRobot(
-        env="hole", physics=dataclasses.replace(scenes.GraspPhysics(), timestep=0.05, k_normal=8e6)
+        env="hole",
+        physics=dataclasses.replace(
+            scenes.GraspPhysics(), timestep=0.05, k_normal=8e6, k_shear=3e6
+        ),
     )
     rec = _attempt(bad, "cuboid", (0.005, 0.0, 0.0))
     assert rec.unstable and not rec.inserted

@@ -1,6 +1,7 @@
 """The tracker against the simulator's true marker motion where a blocked cuboid's gel springs
-back by most of a marker spacing between two frames (hole env, seeds 305 and 307: before the
-jump recovery the grid of a pad was lost from frame 12-18 on, off by one spacing and more)."""
+back by most of a marker spacing or more between two frames (hole env, 1.5 mm gap per side:
+seeds 333 and 390 step 22-34 px; without the jump recovery the grid of a pad is lost, off by
+one spacing and more). Seed 368 (steps 38 and 27 px) still loses it (see the xfail)."""
 
 from __future__ import annotations
 
@@ -34,9 +35,14 @@ def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None
         ref = np.asarray(tracker.reference.positions)
         d = np.linalg.norm(ref[:, None] - ref_truth[p][None], axis=-1)
         j = d.argmin(axis=1)
-        assert d.min(axis=1).max() < 1.0  # every reference marker is a true marker
+        # every reference marker is a true marker, but for at most a few spurious detections in
+        # the vignetted image corners (16 px from any marker; left out of the comparison)
+        real = d.min(axis=1) < 1.0
+        assert (~real).sum() <= 2, ref[~real]
+        ref, j = ref[real], j[real]
         true_disp = truth[:, p, j] - ref_truth[p, j][None]
-        err = np.linalg.norm(np.asarray(res.positions) - ref[None] - true_disp, axis=-1)
+        pos = np.asarray(res.positions)[:, real]
+        err = np.linalg.norm(pos - ref[None] - true_disp, axis=-1)
         hx, hy = tracker.reference.half_size
         h, w = rgb.shape[2:4]
         t = truth[:, p, j]
@@ -47,23 +53,24 @@ def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None
             & (t[..., 1] + hy <= h - 1)
         )
         step = np.abs(np.diff(truth[:, p], axis=0)).max()
-        out.append((err, np.asarray(res.tracked), in_view, step))
+        out.append((err, np.asarray(res.tracked)[:, real], in_view, step))
     return out
 
 
 @pytest.mark.parametrize(
     "seed",
     [
+        333,
+        390,
         pytest.param(
-            305,
+            368,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="pad 0, frames 28-29: the gel steps 17 px (0.53 spacing) away from rest "
-                "in one frame, where the grid one spacing over is as near (16 px); the "
-                "least-motion choice takes that one (mean error 2.1 px on that pad)",
+                reason="steps of 38 and 27 px (1.2 and 0.8 spacing) in one frame: the "
+                "least-motion lattice choice is off by a spacing on both pads (mean error "
+                "11-12 px); about 1 blocked cuboid attempt in 10 in the hole does this",
             ),
         ),
-        307,
     ],
 )
 def test_tracked_displacement_follows_the_springing_gel(env: InsertionEnv, seed: int) -> None:
@@ -79,5 +86,5 @@ def test_tracked_displacement_follows_the_springing_gel(env: InsertionEnv, seed:
 
 def test_without_recovery_the_cuboid_loses_the_grid(env: InsertionEnv) -> None:
     """The same attempt with the recovery off: the case above is the recovery's doing."""
-    pads = _tracked_vs_truth(env, 307, TrackerConfig(recover_jumps=False))
+    pads = _tracked_vs_truth(env, 390, TrackerConfig(recover_jumps=False))
     assert max(err[tracked].mean() for err, tracked, _, _ in pads) > 5.0

@@ -36,7 +36,7 @@ def tiny(name: str, budget: int = 30, **over) -> C.TrainConfig:
     )
     stages = cfg.curriculum.stages
     if len(stages) > 1:
-        stages = C.curriculum_stages(scale=0.01)  # 2, 2, 2, 4, 4, 6 attempts, then the hole
+        stages = C.curriculum_stages(scale=0.01)  # 1, 1, 1, 2, 2, 5 attempts, then the hole
     cfg = dataclasses.replace(
         cfg,
         budget=budget if cfg.algo == "td3" else cfg.budget,

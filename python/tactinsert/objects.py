@@ -71,7 +71,7 @@ def footprint(name: str, offset: float = 0.0, n: int = 64) -> np.ndarray:
     """Convex bottom outline ``(K, 2)`` float64 (m, counter-clockwise), grown by ``offset``.
 
     Curved outlines get about ``n`` points; the offset curve is exact (rounded corners for
-    polygons), so ``footprint(name, 0.003)`` is the outline of a hole with 3 mm clearance.
+    polygons), so ``footprint(name, 0.0015)`` is the outline of the hole (3 mm clearance across).
     """
     get_object(name)
     return _native.object_footprint(name, float(offset), int(n))

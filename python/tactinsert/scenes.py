@@ -19,22 +19,35 @@ Frames and layout (SI units):
 - Wrist force/torque: MuJoCo ``force``/``torque`` sensors at the ``ft`` site of the hand (the
   force the hand exerts on what it holds), read in the hand frame.
 
-Environments (in curriculum order), each adding one constraint. ``c`` is the clearance.
+Environments (in curriculum order), each adding one constraint. ``CLEARANCE`` holds each
+fixture's clearance in the sense of fits: the opening's width minus the object's (the paper's
+"3 mm clearance" of the U wall and the hole, beside "the average width of the objects is 35 mm").
+``side_gap(env)`` is the gap on each constrained side at zero error: half the clearance where the
+fixture closes both sides of an axis, the whole clearance for a one-sided wall.
 
-- ``line_wall``: one wall on the +x side, its face at ``x = x_max + c`` with ``c = 1 mm``;
-  an error toward +x beyond 1 mm lands the object on the wall: blocked. Any -x error is free.
-- ``corner_wall``: walls on +x and +y (``c = 1 mm``); +x or +y errors beyond 1 mm block.
-- ``u_wall``: walls on +x, +y and -y, ``c = 3 mm`` (the paper's clearance): the object must fit
-  between the +y and -y walls; -x is open.
-- ``hole``: the object's footprint grown by ``c = 3 mm``, cut through a plate built of one box
-  per edge of the grown outline.
+- ``line_wall``: one wall on the +x side, its face at ``x = x_max + 1 mm``; an error toward +x
+  beyond 1 mm lands the object on the wall: blocked. Any -x error is free.
+- ``corner_wall``: walls on +x and +y, 1 mm away; +x or +y errors beyond 1 mm block.
+- ``u_wall``: walls on +x, +y and -y, 3 mm clearance: 1.5 mm on each side of the object between
+  the +y and -y walls; -x is open.
+- ``hole``: the object's footprint grown by 1.5 mm (3 mm clearance across), cut through a plate
+  built of one box per edge of the grown outline.
+
+Why half: read per side, a 3 mm clearance let 56.6 % of the paper's evaluation trials (errors
+within 5 mm and 10 degrees) insert at the first attempt, before any action, whereas the paper's
+SL baseline inserted only 15 % of the cuboids in 15 attempts and its hole episodes took ~7
+attempts each (2000 attempts in 300 episodes); see docs/results.md.
 
 An attempt counts as inserted when the object's bottom goes ``DescentConfig.insert_depth``
 (4 mm) below the fixture top (see ``tactinsert.robot``). Because the grasp is compliant, an
-overlap of up to about 1 mm with an edge is pushed aside and slides in: measured in the hole with
-a centred grasp, the cuboid, cylinder and hexagon insert up to 4.0 mm of x or y error and block
-from 4.5 mm, the ellipse blocks from 4.0 mm; the big bottle's 5 mm chamfer guides it in at 5 mm
-(it blocks at 9 mm).
+overlap of up to about 2 mm with an edge is pushed aside and slides in. Measured in the hole
+with a centred grasp (`side_gap` 1.5 mm; error along one axis, 0.5 mm steps): x and y errors
+block from 3.5 mm for the cylinder, cuboid, small bottle and paper box, from 3.0 mm for the
+ellipse (and the charger in y), from 4.0 mm in x for the hexagon; the big bottle's 5 mm chamfer
+guides it in up to 5.5 mm (x) and 4.0 mm (y). A yaw error alone blocks the cuboid from 7
+degrees, the paper box from 6, the charger from 12, the hexagon from 15; round objects never.
+With errors uniform within 5 mm and 10 degrees, 23 % of first attempts insert (320 samples;
+cuboid 7.5 %, charger 2.5 %, big bottle 87.5 %).
 """
 
 from __future__ import annotations
@@ -50,11 +63,12 @@ FIXTURE_HEIGHT = 0.020  # m, height of walls and hole plate above the table
 WALL_THICKNESS = 0.030  # m
 WALL_LENGTH = 0.160  # m
 CLEARANCE: dict[str, float] = {
-    "line_wall": 0.001,
-    "corner_wall": 0.001,
-    "u_wall": 0.003,
-    "hole": 0.003,
+    "line_wall": 0.001,  # one-sided: the gap to the wall
+    "corner_wall": 0.001,  # one-sided in x and in y
+    "u_wall": 0.003,  # the paper's: across the two y walls
+    "hole": 0.003,  # the paper's: across the hole, in every direction
 }
+TWO_SIDED: frozenset[str] = frozenset({"u_wall", "hole"})
 HOLE_SEGMENTS = 24  # edges of the grown outline of a round footprint
 MESH_SEGMENTS = (
     48  # segments of round outlines in the collision mesh (speed; 0.1 mm sag at r=20 mm)
@@ -97,6 +111,13 @@ def _check_env(env: str) -> None:
         raise ValueError(f"env: expected one of {ENVIRONMENTS}, got {env!r}")
 
 
+def side_gap(env: str) -> float:
+    """Gap (m) between the object and each constraining face of the fixture at zero error."""
+    _check_env(env)
+    c = CLEARANCE[env]
+    return c / 2 if env in TWO_SIDED else c
+
+
 def _merge_collinear(poly: np.ndarray, tol_rad: float = math.radians(0.5)) -> np.ndarray:
     """Drop vertices where the outline goes straight on (so a square gives four edges)."""
     keep = []
@@ -131,7 +152,7 @@ def fixture_boxes(
     """Boxes ``(centre, half extents, yaw)`` of the fixture for an object with this footprint.
 
     ``footprint`` is the object's outline (K, 2) in its frame, counter-clockwise, already grown
-    by the clearance for the hole (walls use the bounding box plus the clearance).
+    by ``side_gap("hole")`` for the hole (walls sit ``side_gap(env)`` beyond the bounding box).
     """
     _check_env(env)
     h = FIXTURE_HEIGHT / 2
@@ -161,7 +182,7 @@ def fixture_boxes(
                 ((float(mid[0]), float(mid[1]), h), ((length + e0 + e1) / 2, T / 2, h), yaw)
             )
         return boxes
-    c = CLEARANCE[env]
+    c = side_gap(env)
     xmin, ymin = footprint.min(axis=0)
     xmax, ymax = footprint.max(axis=0)
     xw = xmax + c + T / 2
@@ -190,8 +211,8 @@ def mjcf(spec: SceneSpec) -> str:
     ph = spec.physics
     obj = objects.get_object(spec.object)
     verts, faces = objects.mesh(spec.object, segments=MESH_SEGMENTS)
-    c = CLEARANCE[spec.env]
-    fp = objects.footprint(spec.object, offset=c if spec.env == "hole" else 0.0, n=HOLE_SEGMENTS)
+    gap = side_gap(spec.env) if spec.env == "hole" else 0.0
+    fp = objects.footprint(spec.object, offset=gap, n=HOLE_SEGMENTS)
     gh = float(obj.grasp_height)
     m = ph.object_mass
     w, dpt, hgt = float(obj.width), float(obj.depth), float(obj.height)

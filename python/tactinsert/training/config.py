@@ -273,19 +273,23 @@ def curriculum_stages(
 ) -> tuple[StageConfig, ...]:
     """The paper's curriculum: line wall with objects added one by one, then corner, U, hole.
 
-    Stage budgets (attempts) sum to 2000 at ``scale=1``; the hole stage runs until the total budget.
+    Stage budgets (attempts; the stop rule may end a stage earlier) follow the paper's account
+    of its RL* run (Sec. V-A: 25 corner-wall episodes of 2 attempts, ~500 attempts in the U
+    wall, ~2000 of its 3000 in the hole): 100 per line-wall stage (200 for all four objects),
+    200 in the corner, 500 in the U, 1200 before the hole at ``scale=1``; the hole stage runs
+    until the total budget.
     """
 
     def b(n: int) -> int:
         return max(1, round(n * scale))
 
     line = tuple(
-        StageConfig("line_wall", objects[: i + 1], budget=b(200)) for i in range(len(objects))
+        StageConfig("line_wall", objects[: i + 1], budget=b(100)) for i in range(len(objects))
     )
-    line = line[:-1] + (dataclasses.replace(line[-1], budget=b(400)),)
+    line = line[:-1] + (dataclasses.replace(line[-1], budget=b(200)),)
     return line + (
-        StageConfig("corner_wall", objects, budget=b(400)),
-        StageConfig("u_wall", objects, budget=b(600)),
+        StageConfig("corner_wall", objects, budget=b(200)),
+        StageConfig("u_wall", objects, budget=b(500)),
         StageConfig("hole", objects, budget=None),
     )
 
