@@ -193,3 +193,24 @@ def test_sensor_gel_friction_is_the_grasps() -> None:
     assert sensor_config_for(ph, scaled).friction == pytest.approx(0.48)
     env = InsertionEnv(obs_mode="flow", physics=ph, render_all_frames=False)
     assert env.sensor.sim.config.friction == pytest.approx(0.4)
+
+
+def _shear_bounce_mm(env: InsertionEnv, seed: int) -> float:
+    """Total downward excursion (mm) of the gel's vertical shear over the 30 frames: zero for a
+    shear that ramps up to the grip's friction limit and stays there."""
+    env.reset(seed=seed)
+    d = np.asarray(env.last_attempt.record.deflection)
+    dz = np.diff(d[:, 3] - d[:, 0]) * 1000.0
+    return float(-dz[dz < 0].sum())
+
+
+def test_blocked_cuboid_does_not_bounce_on_the_hole_corner() -> None:
+    """Seed 368 (cuboid, grasp varied): its corner lands on the hole's rounded corner. At a
+    1/240 s step the object bounced there (all contacts lost and regained between frames) and
+    the gel shear went up and down by millimetres; at the default step it ramps to the friction
+    limit and stays, but for a stick-slip ripple of 0.1-0.2 mm."""
+    coarse = dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 240.0)
+    bouncing = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft", physics=coarse)
+    assert _shear_bounce_mm(bouncing, 368) > 3.0
+    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft")
+    assert _shear_bounce_mm(env, 368) < 1.0

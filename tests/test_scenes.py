@@ -182,7 +182,7 @@ def test_blocked_descent_slips_at_the_grip_friction(robots: dict[str, MujocoRobo
 
 def test_timestep_is_converged(robots: dict[str, MujocoRobot]) -> None:
     fine = MujocoRobot(
-        env="hole", physics=dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 480.0)
+        env="hole", physics=dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 1920.0)
     )
     for err in [(0.005, 0.0, 0.0), (0.004, -0.003, 0.1)]:
         a = _attempt(robots["hole"], "ellipse", err)

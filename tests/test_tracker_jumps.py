@@ -1,7 +1,8 @@
 """The tracker against the simulator's true marker motion where a blocked cuboid's gel springs
-back by most of a marker spacing or more between two frames (hole env, 1.5 mm gap per side:
-seeds 333 and 390 step 22-34 px; without the jump recovery the grid of a pad is lost, off by
-one spacing and more). Seed 368 (steps 38 and 27 px) still loses it (see the xfail)."""
+back by most of a marker spacing between two frames (hole env, 1.5 mm gap per side; seeds
+376 and 397 step 19-24 px; without the jump recovery the grid of seed 397's pads is lost, off
+by one spacing and more). Seed 318 (a 23 px step) still loses it (see the xfail). In 120 seeds
+7 attempts step more than 18 px on a pad and 3 of them lose the grid on one pad."""
 
 from __future__ import annotations
 
@@ -60,15 +61,15 @@ def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None
 @pytest.mark.parametrize(
     "seed",
     [
-        333,
-        390,
+        376,
+        397,
         pytest.param(
-            368,
+            318,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="steps of 38 and 27 px (1.2 and 0.8 spacing) in one frame: the "
-                "least-motion lattice choice is off by a spacing on both pads (mean error "
-                "11-12 px); about 1 blocked cuboid attempt in 10 in the hole does this",
+                reason="pad 1 steps 23 px (0.7 spacing) in one frame: the least-motion lattice "
+                "choice is off by a spacing (mean error 11 px); 3 of 120 blocked or inserted "
+                "cuboid attempts in the hole lose the grid on one pad like this",
             ),
         ),
     ],
@@ -86,5 +87,5 @@ def test_tracked_displacement_follows_the_springing_gel(env: InsertionEnv, seed:
 
 def test_without_recovery_the_cuboid_loses_the_grid(env: InsertionEnv) -> None:
     """The same attempt with the recovery off: the case above is the recovery's doing."""
-    pads = _tracked_vs_truth(env, 390, TrackerConfig(recover_jumps=False))
+    pads = _tracked_vs_truth(env, 397, TrackerConfig(recover_jumps=False))
     assert max(err[tracked].mean() for err, tracked, _, _ in pads) > 5.0

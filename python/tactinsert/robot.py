@@ -341,15 +341,22 @@ class MujocoRobot:
         f_max = self._slip_force
         anchor = 0.0
         m.qpos_spring[zq] = 0.0
-        defl = np.empty((n_steps, 7))
-        body_pos = np.empty((n_steps, 3))
-        body_mat = np.empty((n_steps, 9))
-        ft = np.empty((n_steps, 6))
+        # Rows are written only at the steps that are read: the frames, the F/T samples, the
+        # first (the F/T tare) and the last (the final depth); the other rows stay zero.
+        recorded = np.zeros(n_steps, dtype=bool)
+        recorded[frame_steps] = True
+        recorded[ft_steps] = True
+        recorded[[0, n_steps - 1]] = True
+        record = recorded.tolist()
+        defl = np.zeros((n_steps, 7))
+        body_pos = np.zeros((n_steps, 3))
+        body_mat = np.zeros((n_steps, 9))
+        ft = np.zeros((n_steps, 6))
         unstable = False
         bad0 = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
         fa, ta = c.ft_force, c.ft_torque
-        # the same per-step arithmetic as before, with MjData's arrays bound once (each
-        # attribute access builds a new numpy view) and contiguous slices for fancy indices
+        # MjData's arrays bound once (each attribute access builds a new numpy view) and
+        # contiguous slices for fancy indices
         hand_z = np.array([z0 - cfg.speed * (k + 1) * dt for k in range(n_steps)])
         q0 = int(qadr[0])
         q_slice = (
@@ -364,6 +371,7 @@ class MujocoRobot:
         spring = m.qpos_spring
         step = mujoco.mj_step
         isfinite = math.isfinite
+        slip = 0.0  # the largest |anchor|: how far the object slipped in the grasp
         k = 0
         for k in range(n_steps):
             mocap_z[2] = hand_z[k]
@@ -374,19 +382,21 @@ class MujocoRobot:
             if abs(f) > f_max:
                 anchor = qz - math.copysign(f_max / k_z, f)
                 spring[zq] = anchor
-            row = defl[k]
-            row[0] = anchor
-            row[1:] = qpos[q_slice]
-            body_pos[k] = xpos_b
-            body_mat[k] = xmat_b
-            if ft_joint:
-                ft[k] = sensordata[fa : fa + 6]
-            else:
-                ft[k, :3] = sensordata[fa : fa + 3]
-                ft[k, 3:] = sensordata[ta : ta + 3]
+                slip = max(slip, abs(anchor))
             if not (isfinite(qz) and abs(qz) < 1.0):
                 unstable = True
                 break
+            if record[k]:
+                row = defl[k]
+                row[0] = anchor
+                row[1:] = qpos[q_slice]
+                body_pos[k] = xpos_b
+                body_mat[k] = xmat_b
+                if ft_joint:
+                    ft[k] = sensordata[fa : fa + 6]
+                else:
+                    ft[k, :3] = sensordata[fa : fa + 3]
+                    ft[k, 3:] = sensordata[ta : ta + 3]
         m.qpos_spring[zq] = 0.0
         if unstable or not np.isfinite(d.qpos).all():
             unstable = True
@@ -394,9 +404,12 @@ class MujocoRobot:
             body_pos[k + 1 :] = np.nan
         if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > bad0:
             unstable = True
-        if not unstable and (
-            np.abs(defl[:, 1:4]).max() > cfg.max_deflection
-            or np.abs(defl[:, 4:]).max() > cfg.max_rotation
+        if (
+            not unstable
+            and (  # at the recorded steps (every 8 steps at least)
+                np.abs(defl[recorded, 1:4]).max() > cfg.max_deflection
+                or np.abs(defl[recorded, 4:]).max() > cfg.max_rotation
+            )
         ):
             unstable = True
         physics_s = time.perf_counter() - t0
@@ -425,7 +438,6 @@ class MujocoRobot:
         obj_z = float((t_w_body_end @ self._g_obj)[2, 3])
         depth = scenes.FIXTURE_HEIGHT - obj_z
         ft_s = ft[ft_steps] - ft[0]  # tared on the first sample (free hanging, before contact)
-        slip = float(np.abs(defl[:, 0]).max())
         return DescentRecord(
             frame_times=(frame_steps + 1) * dt,
             pad_poses=pad_poses,

@@ -83,9 +83,11 @@ class GraspPhysics:
     shear and 4-6 degrees of in-plane rotation: "a few mm and a few degrees".
     """
 
-    timestep: float = (
-        1.0 / 240.0
-    )  # s: F/T at every step (240 Hz), a frame every 4 (60 fps); checked vs 1/480
+    # s: an F/T sample every 4 steps (240 Hz), a frame every 16 (60 fps). At 1/240 s a blocked
+    # cuboid resting on the hole's rounded corner bounced (contacts lost and regained between
+    # steps; the gel shear went up and down by 0.5-2 mm in 40 % of the attempts, 9 % at 1/960,
+    # 5 % at 1/1920: docs/results.md)
+    timestep: float = 1.0 / 960.0
     k_shear: float = 3000.0  # N/m, in-plane (hand x and z) translation of the object
     k_normal: float = 8000.0  # N/m, along the fingers' closing axis (hand y)
     k_rot_inplane: float = 2.0  # N m/rad, rotation about hand y (in the pads' plane)
