@@ -32,6 +32,19 @@ def test_ridge_recovers_a_linear_map() -> None:
     assert probe.r2(noise[200:], probe.ridge_predict(model, x[200:])).max() < 0.1
 
 
+def test_rbf_readout_recovers_a_magnitude_that_a_linear_one_cannot() -> None:
+    """y = |x0| (a sign-symmetric map, as "which edge was hit" against "how far"): linear
+    R^2 near zero, the kernel readout close to one; a linear map stays recoverable."""
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1.0, 1.0, size=(400, 3))
+    y = np.stack([np.abs(x[:, 0]), x[:, 1], rng.normal(size=400)], axis=1)
+    lin = probe.r2(y[300:], probe.ridge_predict(probe.ridge_fit(x[:300], y[:300], 1.0), x[300:]))
+    rbf = probe.r2(y[300:], probe.rbf_predict(probe.rbf_fit(x[:300], y[:300], 1e-2, 1.0), x[300:]))
+    assert lin[0] < 0.05 and rbf[0] > 0.9
+    assert rbf[1] > 0.95
+    assert rbf[2] < 0.1  # noise stays unpredictable
+
+
 def test_pooled_features_shapes() -> None:
     assert probe.pooled_features(np.zeros((12, 4, 24, 32), np.float32), "flow").shape == (
         12 * 4 * 6 * 8,

@@ -3,7 +3,8 @@
 Collect random single attempts in an environment (by default the hole) over the training
 objects, each at an error drawn uniformly in the training ranges with a fresh grasp, keep the
 observation of the attempt in all three modes (flow, rgb, ft), and fit a ridge regressor per
-object and mode from the (pooled, standardised) observation to the true error (x, y, theta).
+object and mode from the (pooled, standardised) observation to the true error (x, y, theta),
+and beside it a Gaussian-kernel ridge (``rbf``: a nonlinear readout of the same features).
 Two more rows separate the physics from the sensing: ``markers`` fits the same regressor to the
 simulator's TRUE marker displacements (vs the reference frames of the grasp) pooled on the same
 6x8 cells as the flow, i.e. the flow without the tracker; ``truth`` fits it to the simulator's
@@ -49,6 +50,10 @@ class ProbeConfig:
     seed: int = 0
     test_fraction: float = 0.25
     alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+    # the nonlinear readout: kernel ridge with a Gaussian kernel of width gamma_scale times the
+    # median squared distance between training samples
+    rbf_alphas: tuple[float, ...] = (1e-3, 1e-2, 0.1, 1.0)
+    rbf_gamma_scales: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
     render_all_frames: bool = True  # False: render and track only the 12 kept frames (faster)
 
 
@@ -148,15 +153,24 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
     return out
 
 
+def _standardise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    mu = x.mean(axis=0)
+    sd = x.std(axis=0)
+    sd[sd < 1e-9] = 1.0
+    return mu, sd, np.clip((x - mu) / sd, -5.0, 5.0)
+
+
+def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None] - 2.0 * a @ b.T
+    return np.maximum(d, 0.0)
+
+
 def ridge_fit(
     x: np.ndarray, y: np.ndarray, alpha: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Ridge on standardised features (clipped to +-5 sd: robust to outliers); returns (mean,
     scale, weights, intercept). Dual form (features >> samples)."""
-    mu = x.mean(axis=0)
-    sd = x.std(axis=0)
-    sd[sd < 1e-9] = 1.0
-    z = np.clip((x - mu) / sd, -5.0, 5.0)
+    mu, sd, z = _standardise(x)
     ym = y.mean(axis=0)
     k = z @ z.T
     a = np.linalg.solve(k + alpha * np.eye(len(z)), y - ym)
@@ -170,10 +184,56 @@ def ridge_predict(
     return np.clip((x - mu) / sd, -5.0, 5.0) @ w + b
 
 
+def rbf_fit(x: np.ndarray, y: np.ndarray, alpha: float, gamma_scale: float) -> dict[str, Any]:
+    """Kernel ridge with a Gaussian kernel ``exp(-|z - z'|^2 / (gamma_scale * median))`` on the
+    standardised features (as ``ridge_fit``); ``median``: of the squared distances between the
+    training samples. A nonlinear readout: "which edge was hit" can become a magnitude."""
+    mu, sd, z = _standardise(x)
+    d = _sq_dist(z, z)
+    med = float(np.median(d[np.triu_indices(len(z), k=1)])) if len(z) > 1 else 1.0
+    width = gamma_scale * max(med, 1e-12)
+    ym = y.mean(axis=0)
+    a = np.linalg.solve(np.exp(-d / width) + alpha * np.eye(len(z)), y - ym)
+    return {"mu": mu, "sd": sd, "z": z, "width": width, "coef": a, "ym": ym}
+
+
+def rbf_predict(model: dict[str, Any], x: np.ndarray) -> np.ndarray:
+    z = np.clip((x - model["mu"]) / model["sd"], -5.0, 5.0)
+    return np.exp(-_sq_dist(z, model["z"]) / model["width"]) @ model["coef"] + model["ym"]
+
+
 def r2(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     ss_res = ((y - p) ** 2).sum(axis=0)
     ss_tot = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
     return 1.0 - ss_res / np.maximum(ss_tot, 1e-30)
+
+
+def _rbf_scores(
+    x: np.ndarray,
+    y: np.ndarray,
+    fit: np.ndarray,
+    val: np.ndarray,
+    train: np.ndarray,
+    test: np.ndarray,
+    cfg: ProbeConfig,
+) -> dict[str, Any]:
+    """Held-out R^2 of the kernel readout: (alpha, width) picked per axis on the validation
+    split, refitted on the whole train split, as for the ridge."""
+    grid = [(a, g) for a in cfg.rbf_alphas for g in cfg.rbf_gamma_scales]
+    val_r2 = {h: r2(y[val], rbf_predict(rbf_fit(x[fit], y[fit], *h), x[val])) for h in grid}
+    best = [max(grid, key=lambda h, k=k: float(val_r2[h][k])) for k in range(3)]
+    pred = np.empty_like(y[test])
+    for h in sorted(set(best)):
+        p = rbf_predict(rbf_fit(x[train], y[train], *h), x[test])
+        for k in range(3):
+            if best[k] == h:
+                pred[:, k] = p[:, k]
+    score = r2(y[test], pred)
+    return {
+        "alpha": {ax: float(h[0]) for ax, h in zip(AXES, best, strict=True)},
+        "gamma_scale": {ax: float(h[1]) for ax, h in zip(AXES, best, strict=True)},
+        **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
+    }
 
 
 def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
@@ -211,6 +271,7 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
             results[obj][m] = {
                 "alpha": {ax: float(a) for ax, a in zip(AXES, best, strict=True)},
                 **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
+                "rbf": _rbf_scores(x, y, fit, val, train, test, cfg),
             }
     b, t = data["blocked"], data["blocked_truth"]
     results["slip_detector"] = {
@@ -252,11 +313,21 @@ def run_probe(cfg: ProbeConfig, progress: bool = False, features_out: Any = None
 def markdown(res: dict[str, Any]) -> str:
     """The R^2 table and the detector agreement as markdown."""
     objs = [k for k in res if isinstance(res[k], dict) and "n_test" in res[k]]
-    lines = ["| object | mode | R^2 x | R^2 y | R^2 theta |", "|---|---|---|---|---|"]
+    lines = [
+        "| object | mode | R^2 x | R^2 y | R^2 theta | RBF R^2 x | RBF R^2 y | RBF R^2 theta |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for o in objs:
         for m in MODES:
             s = res[o][m]
-            lines.append(f"| {o} | {m} | {s['x']:.3f} | {s['y']:.3f} | {s['theta']:.3f} |")
+            k = s.get("rbf", {})
+            rbf = " | ".join(f"{k[a]:.3f}" if a in k else "-" for a in AXES)
+            lines.append(f"| {o} | {m} | {s['x']:.3f} | {s['y']:.3f} | {s['theta']:.3f} | {rbf} |")
+    lines.append("")
+    lines.append(
+        "R^2: linear ridge; RBF R^2: kernel ridge with a Gaussian kernel (nonlinear); both on "
+        "the same held-out attempts, hyperparameters picked per axis on a validation split."
+    )
     sd = res["slip_detector"]
     lines.append("")
     lines.append(

@@ -406,7 +406,7 @@ class MujocoRobot:
             unstable = True
         if (
             not unstable
-            and (  # at the recorded steps (every 8 steps at least)
+            and (  # at the recorded steps (an F/T sample every 4 steps)
                 np.abs(defl[recorded, 1:4]).max() > cfg.max_deflection
                 or np.abs(defl[recorded, 4:]).max() > cfg.max_rotation
             )

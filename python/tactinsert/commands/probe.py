@@ -11,8 +11,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "probe",
         help="random attempts in the hole env; ridge from each observation mode to the true error",
         description="Collect random attempts (fresh grasp and uniform error each) in an environment "
-        "over the training objects, fit a ridge regressor per object and observation mode (flow, "
-        "rgb, ft) to the true error, and report held-out R^2 for x, y, theta and the slip "
+        "over the training objects, fit a linear ridge and a Gaussian-kernel ridge per object and "
+        "observation mode (flow, rgb, ft) to the true error, and report held-out R^2 for x, y, "
+        "theta and the slip "
         "detector's agreement with the simulator. Writes OUT/probe.json and OUT/probe.md.",
     )
     p.add_argument("--attempts", type=int, default=2000, help="number of attempts (default 2000)")
