@@ -12,6 +12,7 @@ noise (``noise > 0``) perturbs each move. The observation encodes the error, so 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -456,6 +457,15 @@ def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path):
     orc = ev.evaluate(OraclePolicy(), cfg, env_factory=lambda m, c: env, progress=False)
     assert all(t.success for t in orc.trials)
     assert max(t.attempts for t in orc.trials) <= 3
+    # The simulator's truth rides along. Every trial the oracle had to move in really went in;
+    # trial 0's first-attempt "success" (x -6.3 mm, theta 6.6 deg) is a slip-detector miss: the
+    # tilted cuboid went 2.4 mm down into the hole's edge (4 mm counts) and touched only in the
+    # last 0.17 s of the press, less than the detector's 0.2 s of persistent evidence.
+    assert all(t.inserted_truth is not None for t in orc.trials)
+    assert all(t.inserted_truth for t in orc.trials if t.attempts > 1)
+    assert [t.inserted_truth for t in orc.trials] == [False, True, True]
+    assert orc.objects[0].confirmed == 2
+    assert "Successes that the simulator confirms" in ev.markdown_table([orc])
     # Common random numbers: the first attempt (in reset) came out the same for both policies.
     assert [t.attempts == 1 and t.success for t in orc.trials] == [
         t.attempts == 1 and t.success for t in runs[0]
@@ -477,6 +487,41 @@ def test_workers_give_the_same_table_for_any_n():
         assert ev.markdown_table([par]) == ev.markdown_table([serial])
     with pytest.raises(ValueError, match="workers"):
         ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=0)
+
+
+def test_truth_column_is_optional_and_round_trips(tmp_path):
+    """An env without the simulator's truth (a real robot) leaves the column empty and the table
+    without the confirmed line; a record with truth round-trips."""
+
+    class NoTruth(gym.Wrapper):
+        def reset(self, **kw):
+            obs, info = self.env.reset(**kw)
+            info.pop("blocked_truth", None)
+            return obs, info
+
+        def step(self, action):
+            *out, info = self.env.step(action)
+            info.pop("blocked_truth", None)
+            return *out, info
+
+    cfg = ev.EvalConfig(objects=("cylinder",), trials=3, seed=1)
+    fake = ev.evaluate(RandomPolicy(), cfg, env_factory=ev.make_fake_env, progress=False)
+    assert fake.objects[0].confirmed == fake.objects[0].successes  # its truth is its decision
+    res = ev.evaluate(
+        RandomPolicy(),
+        cfg,
+        env_factory=lambda m, c: NoTruth(ev.make_fake_env(m, c)),
+        progress=False,
+    )
+    assert all(t.inserted_truth is None for t in res.trials)
+    assert res.objects[0].confirmed == -1
+    assert "confirms" not in ev.markdown_table([res])
+    res.trials[0] = dataclasses.replace(res.trials[0], success=True, inserted_truth=False)
+    res.trials[1:] = [dataclasses.replace(t, inserted_truth=t.success) for t in res.trials[1:]]
+    res.write(tmp_path)
+    back = ev.load_result(tmp_path)
+    assert back.trials == res.trials
+    assert back.objects[0].confirmed == sum(t.success for t in res.trials) - 1
 
 
 def test_real_env_workers_give_the_serial_trials(tmp_path):

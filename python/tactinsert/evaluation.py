@@ -43,6 +43,7 @@ TRIAL_FIELDS: tuple[str, ...] = (
     "y_final",
     "theta_final",
     "return",
+    "inserted_truth",
 )
 SUMMARY_FIELDS: tuple[str, ...] = (
     "policy",
@@ -58,6 +59,7 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "max_attempts",
     "unstable",
     "first_attempt",
+    "confirmed",
 )
 
 
@@ -239,11 +241,16 @@ class TrialRecord:
     y_final: float
     theta_final: float
     ret: float  # the episode return (sum of rewards)
+    # The simulator's truth of the last attempt (did the object reach the insertion depth),
+    # beside the success that the slip detector decided as on the real robot; None where the
+    # env reports no truth.
+    inserted_truth: bool | None = None
 
     def row(self) -> dict[str, Any]:
         d = asdict(self)
         d["return"] = d.pop("ret")
         d["success"] = int(self.success)
+        d["inserted_truth"] = "" if self.inserted_truth is None else int(self.inserted_truth)
         return d
 
 
@@ -266,6 +273,9 @@ class ObjectResult:
     # Successes at the env's first attempt (made in reset, before any action). By common random
     # numbers they are the same trials for every policy: the floor any policy gets for free.
     first_attempt: int = 0
+    # Successes the simulator confirms (the object really reached the insertion depth at the
+    # last attempt); -1 where the trials carry no truth. The rest are the slip detector's misses.
+    confirmed: int = -1
 
     @classmethod
     def from_trials(cls, policy: str, obj: str, records: Sequence[TrialRecord]) -> ObjectResult:
@@ -287,6 +297,11 @@ class ObjectResult:
             max_attempts=sum(r.outcome == "max_attempts" for r in records),
             unstable=sum(r.outcome == "unstable" for r in records),
             first_attempt=sum(r.success and r.attempts == 1 for r in records),
+            confirmed=(
+                sum(bool(r.success and r.inserted_truth) for r in records)
+                if records and all(r.inserted_truth is not None for r in records)
+                else -1
+            ),
         )
 
 
@@ -401,6 +416,11 @@ def load_result(out: str | Path) -> EvalResult:
                         y_final=float(row["y_final"]),
                         theta_final=float(row["theta_final"]),
                         ret=float(row["return"]),
+                        inserted_truth=(
+                            bool(int(row["inserted_truth"]))
+                            if row.get("inserted_truth") not in (None, "")
+                            else None
+                        ),
                     )
                 )
     if trials:  # the per-trial records are the source of truth of the summary
@@ -498,6 +518,8 @@ def run_trial(
     else:
         outcome = "max_attempts"
     fin = np.asarray(info.get("error", (math.nan,) * 3), dtype=np.float64).reshape(3)
+    truth = info.get("blocked_truth")
+    inserted_truth = None if truth is None else not truth and not info.get("unstable", False)
     return TrialRecord(
         policy=policy_name,
         object=obj,
@@ -513,6 +535,7 @@ def run_trial(
         y_final=float(fin[1]),
         theta_final=float(fin[2]),
         ret=ret,
+        inserted_truth=inserted_truth,
     )
 
 
@@ -918,6 +941,18 @@ def markdown_table(results: Sequence[EvalResult], with_paper: bool = False, ci: 
             note += (
                 f"Inserted at the first attempt, before any action (the same trials for every "
                 f"policy, by common random numbers): {100 * k / n:.1f} % of the trials.\n"
+            )
+        confirmed = [
+            (r, sum(o.confirmed for o in r.objects), sum(o.successes for o in r.objects))
+            for r in results
+            if r.objects and all(o.confirmed >= 0 for o in r.objects)
+        ]
+        if confirmed:
+            note += (
+                "Successes that the simulator confirms (the object reached the insertion depth; "
+                "the rest are slip-detector misses, counted as successes as on the real robot): "
+                + "; ".join(f"{_label(r.policy)} {c} of {k}" for r, c, k in confirmed)
+                + ".\n"
             )
         c = results[0].config
         note += (
