@@ -189,6 +189,31 @@ def test_rows_can_be_added_to_a_finished_reproduction(tmp_path):
     assert [r.policy for r in out.results] == ["sl", "rl_ft"]
 
 
+def test_a_resumed_reproduction_keeps_the_finished_rows_in_its_partial_table(tmp_path):
+    """Rows evaluated by an earlier invocation stay in table_i.md while a new row trains, and
+    after that training is interrupted (the table on disk is never emptied by a resume)."""
+    run(
+        small_cfg(tmp_path, policies=("sl", "rl_ft"), bootstrap=False),
+        StubTrainer(),
+        CountingLoader(),
+    )
+    cfg = small_cfg(tmp_path, policies=("sl", "rl_rgb", "rl_ft"), bootstrap=False, overlap=True)
+
+    class LookThenCrash(StubTrainer):
+        def __call__(self, config, out, **kw):
+            self.table = (tmp_path / "table_i.md").read_text()
+            return super().__call__(config, out, **kw)
+
+    t = LookThenCrash(crash_on="rl_rgb")
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, t, CountingLoader())
+    for md in (t.table, (tmp_path / "table_i.md").read_text()):
+        assert "| SL | ours |" in md and "| RL F/T | ours |" in md
+        assert "| RL RGB | ours |" not in md
+    out = run(cfg, StubTrainer(), CountingLoader())  # resumes RGB, then the full table
+    assert [r.policy for r in out.results] == ["sl", "rl_rgb", "rl_ft"]
+
+
 def test_reproduce_writes_tables_and_plots(tmp_path):
     cfg = small_cfg(tmp_path, policies=("rl_star", "sl"), scripted=("zero",))
     res = reproduce(

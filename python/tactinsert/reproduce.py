@@ -308,18 +308,34 @@ def reproduce(
         return any(not state.trained(n) for n in names)
 
     def schedule(row: str, spec: str | Path, training_follows: bool) -> None:
-        if executor is not None and training_follows:
+        # An evaluation finished by an earlier invocation loads at once (not in the background),
+        # so that the partial table written before the next training has its row.
+        done = _evaluation_done(out / "eval" / row, ecfg, _sha_of(spec))
+        if executor is not None and training_follows and not done:
             slots.append(executor.submit(evaluate_one, row, spec, True))
         else:
             slots.append(evaluate_one(row, spec))
 
     def finished() -> list[EvalResult]:
-        """The evaluations done so far, in row order (for the partial table)."""
-        return [
+        """The evaluations done so far (for the partial table): this invocation's, in row order,
+        then those of rows not reached yet that an earlier invocation finished, so that a
+        resumed reproduction never writes a table with fewer rows than it had."""
+        res = [
             r.result() if isinstance(r, Future) else r
             for r in slots
             if not isinstance(r, Future) or r.done()
         ]
+        have = {r.policy for r in res}
+        for name in cfg.policies:
+            run = out / "runs" / name
+            edir = out / "eval" / name
+            if (
+                name not in have
+                and state.trained(name)
+                and _evaluation_done(edir, ecfg, _sha_of(run))
+            ):
+                res.append(load_result(edir))
+        return res
 
     try:
         # Train and evaluate each policy in turn (partial tables are useful during a long run).
