@@ -594,6 +594,10 @@ def _pooled_ci(r: EvalResult, objects: Sequence[str]) -> str:
     return f"{100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] (n={n})"
 
 
+def _attempts_or_never(n: float) -> str:
+    return "never" if not math.isfinite(n) else f"{n:.0f} attempts"
+
+
 def _mean_attempts(r: EvalResult, objects: Sequence[str]) -> float:
     att = [t.attempts for t in r.trials if t.success and t.object in objects]
     return sum(att) / len(att) if att else math.nan
@@ -683,8 +687,9 @@ def findings(results: Sequence[EvalResult], runs: dict[str, Path] | None = None)
                     f"; training: rolling success of the last 30 hole episodes "
                     f"{100 * h1['final_rolling_success']:.0f} vs "
                     f"{100 * h2['final_rolling_success']:.0f} %, 80 % first reached after "
-                    f"{h1['attempts_to_level']:.0f} vs {h2['attempts_to_level']:.0f} attempts "
-                    f"(nan: never), of {h1['attempts_total']:.0f} vs {h2['attempts_total']:.0f}"
+                    f"{_attempts_or_never(h1['attempts_to_level'])} vs "
+                    f"{_attempts_or_never(h2['attempts_to_level'])}, of "
+                    f"{h1['attempts_total']:.0f} vs {h2['attempts_total']:.0f} attempts"
                 )
         out.append(
             Finding(
