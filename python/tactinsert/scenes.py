@@ -41,10 +41,10 @@ attempts each (2000 attempts in 300 episodes); see docs/results.md.
 An attempt counts as inserted when the object's bottom goes ``DescentConfig.insert_depth``
 (4 mm) below the fixture top (see ``tactinsert.robot``). Because the grasp is compliant, an
 overlap of up to about 2 mm with an edge is pushed aside and slides in. Measured in the hole
-with a centred grasp (`side_gap` 1.5 mm; error along one axis, 0.5 mm steps): x and y errors
-block from 3.5 mm for the cylinder, cuboid, small bottle and paper box, from 3.0 mm for the
-ellipse (and the charger in y), from 4.0 mm in x for the hexagon; the big bottle's 5 mm chamfer
-guides it in up to 5.5 mm (x) and 4.0 mm (y). A yaw error alone blocks the cuboid from 7
+with a centred grasp (`side_gap` 1.5 mm, 1/960 s; error along one axis, 0.5 mm steps): x and y
+errors block from 3.5 mm for the cuboid, small bottle, charger and paper box, from 3.0 mm for
+the cylinder and the ellipse, from 4.0 mm in x (3.5 in y) for the hexagon; the big bottle's
+5 mm chamfer guides it in up to 5.5 mm (x) and 4.0 mm (y). A yaw error alone blocks the cuboid from 7
 degrees, the paper box from 6, the charger from 12, the hexagon from 15; round objects never.
 With errors uniform within 5 mm and 10 degrees, 23 % of first attempts insert (320 samples;
 cuboid 7.5 %, charger 2.5 %, big bottle 87.5 %).
