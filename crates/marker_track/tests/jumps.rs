@@ -4,6 +4,9 @@
 use marker_track::synth::{fields, SynthConfig};
 use marker_track::{Frame, Tracker, TrackerConfig};
 
+mod common;
+use common::{in_view, match_reference, render_sequence};
+
 /// Tracks `seq` (true positions per frame) from the lattice's reference frame; per frame, the
 /// largest error of the tracked in-view markers, the in-view markers lost, and those flagged
 /// tracked although out of view.
@@ -12,40 +15,17 @@ fn track(cfg: &SynthConfig, seq: &[Vec<[f32; 2]>], tc: TrackerConfig) -> Vec<(f3
     let reference = cfg.frame(&truth0);
     let frame = Frame::new(&reference, cfg.width, cfg.height, 3).unwrap();
     let tracker = Tracker::from_reference(&frame, tc).unwrap();
-    let refp = &tracker.reference().positions;
     // The true marker of each reference marker (the reference finds them all within 0.5 px).
-    let idx: Vec<usize> = refp
-        .iter()
-        .map(|p| {
-            let d = |q: &[f32; 2]| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
-            let j = (0..truth0.len())
-                .min_by(|&a, &b| d(&truth0[a]).total_cmp(&d(&truth0[b])))
-                .unwrap();
-            assert!(d(&truth0[j]).sqrt() < 0.5);
-            j
-        })
-        .collect();
-    let mut frames = Vec::new();
-    for (k, pos) in seq.iter().enumerate() {
-        let c = SynthConfig {
-            seed: 200 + k as u64,
-            ..cfg.clone()
-        };
-        frames.extend(c.frame(pos));
-    }
+    let idx = match_reference(&tracker, &truth0);
+    let frames = render_sequence(cfg, seq, 200);
     let out = tracker.track(&frames, seq.len(), 3, false).unwrap();
     let m = out.n_markers;
-    let (hx, hy) = cfg.half_size();
     let mut per_frame = vec![];
     for (k, pos) in seq.iter().enumerate() {
         let (mut worst, mut lost) = (0f32, 0usize);
         for i in 0..m {
             let t = pos[idx[i]];
-            let inside = t[0] - hx - 1.5 >= 0.0
-                && t[1] - hy - 1.5 >= 0.0
-                && t[0] + hx + 1.5 <= (cfg.width - 1) as f32
-                && t[1] + hy + 1.5 <= (cfg.height - 1) as f32;
-            if !inside {
+            if !in_view(cfg, t) {
                 continue;
             }
             if !out.tracked[k * m + i] {

@@ -3,28 +3,8 @@
 use marker_track::synth::{fields, SynthConfig};
 use marker_track::{Frame, Tracker, TrackerConfig};
 
-/// Index of the true marker nearest to each reference marker (the reference must find them all).
-fn match_reference(tracker: &Tracker, truth: &[[f32; 2]]) -> Vec<usize> {
-    let refp = &tracker.reference().positions;
-    refp.iter()
-        .map(|p| {
-            let (mut best, mut bd) = (0, f32::MAX);
-            for (j, q) in truth.iter().enumerate() {
-                let d = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
-                if d < bd {
-                    bd = d;
-                    best = j;
-                }
-            }
-            assert!(
-                bd.sqrt() < 0.5,
-                "reference marker at {p:?} is {} px from truth",
-                bd.sqrt()
-            );
-            best
-        })
-        .collect()
-}
+mod common;
+use common::{in_view, match_reference, render_sequence};
 
 struct Errors {
     mean: f32,
@@ -41,26 +21,15 @@ fn run(cfg: &SynthConfig, seq: &[Vec<[f32; 2]>]) -> (Errors, Vec<bool>) {
     let frame = Frame::new(&reference, cfg.width, cfg.height, 3).unwrap();
     let tracker = Tracker::from_reference(&frame, TrackerConfig::default()).unwrap();
     let idx = match_reference(&tracker, &truth0);
-    let mut frames = Vec::new();
-    for (k, pos) in seq.iter().enumerate() {
-        let c = SynthConfig {
-            seed: 100 + k as u64,
-            ..cfg.clone()
-        };
-        frames.extend(c.frame(pos));
-    }
+    let frames = render_sequence(cfg, seq, 100);
     let out = tracker.track(&frames, seq.len(), 3, false).unwrap();
     let m = out.n_markers;
-    let (hx, hy) = cfg.half_size();
     let (mut sum, mut max, mut n, mut lost) = (0f32, 0f32, 0usize, 0usize);
     let mut inside_tracked = vec![];
     for (k, pos) in seq.iter().enumerate() {
         for i in 0..m {
             let t = pos[idx[i]];
-            let inside = t[0] - hx - 1.5 >= 0.0
-                && t[1] - hy - 1.5 >= 0.0
-                && t[0] + hx + 1.5 <= (cfg.width - 1) as f32
-                && t[1] + hy + 1.5 <= (cfg.height - 1) as f32;
+            let inside = in_view(cfg, t);
             let tracked = out.tracked[k * m + i];
             inside_tracked.push(tracked == inside);
             if !inside {
