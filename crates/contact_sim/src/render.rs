@@ -68,6 +68,14 @@ struct LastFrame {
     stats: FrameStats,
 }
 
+/// A marker sprite's place in the image: its top-left pixel and sub-pixel phase.
+#[derive(Clone, Copy, Debug)]
+struct Placement {
+    x0: i32,
+    y0: i32,
+    phase: u32,
+}
+
 /// Distinct ids of renderers (a scratch's cached frame belongs to one).
 static RENDERER_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
@@ -77,6 +85,7 @@ pub struct Scratch {
     last: Option<LastFrame>,
     emit_simd: bool,
     pos: Vec<[f64; 2]>,
+    placed: Vec<Placement>,
     depth: Vec<f32>,
     surf: Vec<f32>,
     rdepth: Vec<f32>,
@@ -459,6 +468,7 @@ impl Renderer {
             last: None,
             emit_simd: false,
             pos: Vec::with_capacity(self.ref_markers.len()),
+            placed: Vec::with_capacity(self.ref_markers.len()),
             depth: vec![0.0; n],
             surf: vec![0.0; n],
             rdepth: vec![0.0; n],
@@ -529,14 +539,18 @@ impl Renderer {
     #[doc(hidden)]
     #[inline(always)]
     pub fn draw_markers(&self, pos: &[[f64; 2]], rgb: &mut [u8]) {
-        self.draw_markers_rows(pos, rgb, 0, self.cfg.image_height - 1);
+        let mut placed = Vec::with_capacity(pos.len());
+        self.place_markers(pos, &mut placed);
+        self.draw_markers_rows(&placed, rgb, 0, self.cfg.image_height - 1);
     }
 
-    /// [`Self::draw_markers`] restricted to image rows `ya..=yb`.
+    /// Where each marker's sprite goes: its top-left pixel and sub-pixel phase, or nothing
+    /// when the sprite misses the image (or the position is not finite).
     #[inline(always)]
-    fn draw_markers_rows(&self, pos: &[[f64; 2]], rgb: &mut [u8], ya: usize, yb: usize) {
-        let w = self.cfg.image_width as i64;
-        let (sw, sh) = (self.sprite_w, self.sprite_h);
+    fn place_markers(&self, pos: &[[f64; 2]], out: &mut Vec<Placement>) {
+        let (w, h) = (self.cfg.image_width as i64, self.cfg.image_height as i64);
+        let (sw, sh) = (self.sprite_w as i64, self.sprite_h as i64);
+        out.clear();
         for p in pos {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 continue;
@@ -553,18 +567,41 @@ impl Renderer {
                 by += 1.0;
             }
             let (x0, y0) = (bx as i64 - self.sprite_hx, by as i64 - self.sprite_hy);
-            if x0 >= w || y0 > yb as i64 || x0 + sw as i64 <= 0 || y0 + sh as i64 <= ya as i64 {
+            if x0 >= w || y0 >= h || x0 + sw <= 0 || y0 + sh <= 0 {
                 continue;
             }
-            let phase = ky * PHASES + kx;
+            out.push(Placement {
+                x0: x0 as i32,
+                y0: y0 as i32,
+                phase: (ky * PHASES + kx) as u32,
+            });
+        }
+    }
+
+    /// Stamps the placed marker sprites, restricted to image rows `ya..=yb`, in order.
+    #[inline(always)]
+    fn draw_markers_rows(&self, placed: &[Placement], rgb: &mut [u8], ya: usize, yb: usize) {
+        let w = self.cfg.image_width as i64;
+        let (sw, sh) = (self.sprite_w, self.sprite_h);
+        let (ya, yb) = (ya as i64, yb as i64);
+        for m in placed {
+            let (x0, y0) = (m.x0 as i64, m.y0 as i64);
+            if y0 > yb || y0 + sh as i64 <= ya {
+                continue;
+            }
+            let phase = m.phase as usize;
             let sprite = &self.sprite_bytes[phase * sw * sh * 3..(phase + 1) * sw * sh * 3];
             let spans = &self.sprite_spans[phase * sh..(phase + 1) * sh];
             let sx0 = (-x0).max(0) as usize;
             let sx1 = ((w - x0).min(sw as i64)) as usize;
-            for (sy, &(a, b)) in spans.iter().enumerate() {
+            // Only the sprite rows inside the band.
+            let sy0 = (ya - y0).max(0) as usize;
+            let sy1 = ((yb - y0 + 1).min(sh as i64)) as usize;
+            for sy in sy0..sy1 {
+                let (a, b) = spans[sy];
                 let y = y0 + sy as i64;
                 let (cs, ce) = ((a as usize).max(sx0), (b as usize).min(sx1));
-                if y < ya as i64 || y > yb as i64 || cs >= ce {
+                if cs >= ce {
                     continue;
                 }
                 let row = &sprite[(sy * sw + cs) * 3..(sy * sw + ce) * 3];
@@ -656,6 +693,11 @@ impl Renderer {
         // in cache. Markers are stamped in index order within each band, so every pixel sees
         // the same sequence of operations as in one pass over the frame.
         let (oy, ox) = self.noise_offsets(frame_key);
+        if !hit {
+            let mut placed = std::mem::take(&mut s.placed);
+            self.place_markers(&s.pos, &mut placed);
+            s.placed = placed;
+        }
         let grid = &self.grid;
         let region = bbox.map(|b| b.grow(self.blur.len() / 2 + 3, grid.nx, grid.ny));
         if let (Some(r), false) = (region, hit) {
@@ -674,7 +716,7 @@ impl Renderer {
                     self.background_row(oy, ox, y, &mut out.rgb[y * rowlen..(y + 1) * rowlen]);
                 }
             }
-            self.draw_markers_rows(&s.pos, out.rgb, ya, yb);
+            self.draw_markers_rows(&s.placed, out.rgb, ya, yb);
         }
         // Ground truth fields.
         if let Some(d) = out.depth {
