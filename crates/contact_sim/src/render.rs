@@ -86,6 +86,7 @@ pub struct Scratch {
     emit_simd: bool,
     pos: Vec<[f64; 2]>,
     placed: Vec<Placement>,
+    band: Vec<u8>,
     depth: Vec<f32>,
     surf: Vec<f32>,
     rdepth: Vec<f32>,
@@ -210,6 +211,42 @@ unsafe fn expand_full_runs_avx2(delta: &[i16], runs: usize, out: &mut [i16]) {
         let r = _mm256_srai_epi16(_mm256_add_epi16(_mm256_add_epi16(x, y), four), 3);
         _mm256_storeu_si256(dst.add(12 * q) as *mut __m256i, r);
     }
+}
+
+/// `dst.copy_from_slice(src)`, with non-temporal stores where AVX2 is available: the frame
+/// goes to memory without first being read into the cache (the copy's bytes are visible to
+/// later loads of this thread as usual; the fence orders them before any later store).
+#[inline(always)]
+fn stream_copy(dst: &mut [u8], src: &[u8]) {
+    assert_eq!(dst.len(), src.len());
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected just above; lengths are equal (asserted).
+        unsafe { stream_copy_avx2(dst, src) };
+        return;
+    }
+    dst.copy_from_slice(src);
+}
+
+/// Safety: the CPU must support AVX2 and `dst.len() == src.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stream_copy_avx2(dst: &mut [u8], src: &[u8]) {
+    use std::arch::x86_64::*;
+    let n = dst.len();
+    // Head: up to the first 32-byte aligned destination byte.
+    let head = (dst.as_ptr().align_offset(32)).min(n);
+    dst[..head].copy_from_slice(&src[..head]);
+    let body = (n - head) / 32 * 32;
+    let (d, s) = (dst.as_mut_ptr().add(head), src.as_ptr().add(head));
+    let mut k = 0;
+    while k < body {
+        let v = _mm256_loadu_si256(s.add(k) as *const __m256i);
+        _mm256_stream_si256(d.add(k) as *mut __m256i, v);
+        k += 32;
+    }
+    _mm_sfence();
+    dst[head + body..].copy_from_slice(&src[head + body..]);
 }
 
 /// The fused pixel pass over whole 32-byte blocks of a patch row:
@@ -469,6 +506,7 @@ impl Renderer {
             emit_simd: false,
             pos: Vec::with_capacity(self.ref_markers.len()),
             placed: Vec::with_capacity(self.ref_markers.len()),
+            band: Vec::with_capacity(BAND * self.cfg.image_width * 3),
             depth: vec![0.0; n],
             surf: vec![0.0; n],
             rdepth: vec![0.0; n],
@@ -578,7 +616,8 @@ impl Renderer {
         }
     }
 
-    /// Stamps the placed marker sprites, restricted to image rows `ya..=yb`, in order.
+    /// Stamps the placed marker sprites, restricted to image rows `ya..=yb`, in order; `rgb`
+    /// holds image rows `ya..` (the whole image when `ya` is 0).
     #[inline(always)]
     fn draw_markers_rows(&self, placed: &[Placement], rgb: &mut [u8], ya: usize, yb: usize) {
         let w = self.cfg.image_width as i64;
@@ -605,7 +644,7 @@ impl Renderer {
                     continue;
                 }
                 let row = &sprite[(sy * sw + cs) * 3..(sy * sw + ce) * 3];
-                let start = ((y * w + x0 + cs as i64) * 3) as usize;
+                let start = (((y - ya) * w + x0 + cs as i64) * 3) as usize;
                 let dst = &mut rgb[start..start + row.len()];
                 for (d, &g) in dst.iter_mut().zip(row) {
                     *d = ((*d as u16 * (g as u16 + 1)) >> 8) as u8;
@@ -706,18 +745,25 @@ impl Renderer {
         }
         let (rowlen, h) = (cfg.image_width * 3, cfg.image_height);
         let mut cur_j = None;
+        // Each band is composed in the scratch (it stays in cache while the markers are
+        // stamped), then streamed to the frame, which is usually far from any cache.
+        let mut band = std::mem::take(&mut s.band);
+        band.resize(BAND * rowlen, 0);
         for ya in (0..h).step_by(BAND) {
             let yb = (ya + BAND).min(h) - 1;
-            let done = region.and_then(|r| {
-                self.emit_patch(r, s, (oy, ox), out.rgb, (ya, yb), &mut cur_j, ya == 0)
-            });
+            let buf = &mut band[..(yb + 1 - ya) * rowlen];
+            let done = region
+                .and_then(|r| self.emit_patch(r, s, (oy, ox), buf, (ya, yb), &mut cur_j, ya == 0));
             for y in ya..=yb {
                 if !done.is_some_and(|(y0, y1)| y >= y0 && y <= y1) {
-                    self.background_row(oy, ox, y, &mut out.rgb[y * rowlen..(y + 1) * rowlen]);
+                    let k = y - ya;
+                    self.background_row(oy, ox, y, &mut buf[k * rowlen..(k + 1) * rowlen]);
                 }
             }
-            self.draw_markers_rows(&s.placed, out.rgb, ya, yb);
+            self.draw_markers_rows(&s.placed, buf, ya, yb);
+            stream_copy(&mut out.rgb[ya * rowlen..(yb + 1) * rowlen], buf);
         }
+        s.band = band;
         // Ground truth fields.
         if let Some(d) = out.depth {
             d.copy_from_slice(&s.depth);
@@ -1043,7 +1089,8 @@ impl Renderer {
     }
 
     /// Bilinear interpolation of `s.delta` to the pixels of region `r`, added to the noisy
-    /// background; returns the rows written.
+    /// background, for the image rows `rows` (`rgb` holds exactly those); returns the rows of
+    /// the region (those of them inside `rows` are written).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn emit_patch(
@@ -1126,7 +1173,8 @@ impl Renderer {
             }
             // Background plus noise (saturating), then plus the blended shading change
             // (a, b in 1/8 levels, weights in 1/8: the blend is in 1/64 levels), in one pass.
-            let dst = &mut rgb[py * rowlen..(py + 1) * rowlen];
+            let band_row = py - rows.0;
+            let dst = &mut rgb[band_row * rowlen..(band_row + 1) * rowlen];
             let src = &self.background[py * rowlen..(py + 1) * rowlen];
             let nstart = ((py + oy) % NOISE_ROWS) * self.noise_stride + ox;
             let nz = &self.noise[nstart..nstart + rowlen];
@@ -1217,6 +1265,28 @@ mod tests {
             for n in -128..=127i8 {
                 let want = (s as i16 + n as i16).clamp(0, 255) as u8;
                 assert_eq!(noisy_add(s, n), want, "{s} + {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn stream_copy_copies_every_byte_at_any_alignment() {
+        let mut st = 3u64;
+        let src: Vec<u8> = (0..4096).map(|_| lcg(&mut st) as u8).collect();
+        let mut dst = vec![0u8; 4096 + 64];
+        for off in [0usize, 1, 7, 31, 32, 33] {
+            for n in [0usize, 1, 31, 32, 33, 100, 1920, 4000] {
+                dst.iter_mut().for_each(|d| *d = 0xAA);
+                stream_copy(&mut dst[off..off + n], &src[..n]);
+                assert_eq!(&dst[off..off + n], &src[..n], "offset {off}, {n} bytes");
+                assert!(
+                    dst[..off].iter().all(|&d| d == 0xAA),
+                    "before, offset {off}"
+                );
+                assert!(
+                    dst[off + n..].iter().all(|&d| d == 0xAA),
+                    "after, offset {off}"
+                );
             }
         }
     }
