@@ -64,3 +64,25 @@ def test_contact_shift_is_a_percentile_of_the_tracked_row_shifts() -> None:
     assert ev.tolist() == [False, True, True]
     # without contact_shift the term is off
     assert not det.frame_evidence(none, shift, [200, 100], [30.0, 20.0]).any()
+
+
+def test_a_reading_carries_what_redecides_it() -> None:
+    """A reading keeps the evidence, marker counts and spacings its decision was made from, so
+    that another detector setting can be scored on recorded attempts (benches/calibrate_detector)."""
+    pytest.importorskip("tactinsert.sensor_model")
+    from tactinsert.env import InsertionEnv
+
+    env = InsertionEnv(env="hole", objects=("cuboid",), obs_mode="flow")
+    for err in ([0.005, 0.0, 0.0], [0.0, 0.0, 0.0]):
+        env.reset(seed=3, options={"object": "cuboid", "error": err})
+        res = env.last_attempt
+        rd = res.reading
+        assert rd.n_markers.shape == rd.marker_spacing.shape == (2,)
+        assert (rd.n_markers > 100).all() and (rd.marker_spacing > 10).all()
+        det = env.sensor.detector
+        ev = det.frame_evidence(
+            rd.deviating, rd.mean_shift, rd.n_markers, rd.marker_spacing, rd.contact_shift
+        )
+        np.testing.assert_array_equal(ev, rd.blocked_frames)
+        assert det.decide(ev, res.record.frame_times) == rd.blocked
+    assert rd.blocked is False  # the centred attempt went in

@@ -43,6 +43,10 @@ class TactileReading:
     mean_shift: np.ndarray | None = None  # (F, P, 2) px, mean marker shift vs the reference
     # (F, P) px, the BlockedDetector.contact_percentile of the tracked markers' |row shift|
     contact_shift: np.ndarray | None = None
+    # (P,) reference markers and (P,) marker spacing (px) per sensor: what the detector's
+    # fractions are of (tracker)
+    n_markers: np.ndarray | None = None
+    marker_spacing: np.ndarray | None = None
     blocked_frames: np.ndarray | None = None  # (F,) bool, BlockedDetector's per-frame evidence
     blocked: bool | None = None  # BlockedDetector's decision for the attempt
     markers_truth: np.ndarray | None = None  # (F, P, M, 2) true marker pixels (sim only)
@@ -199,6 +203,8 @@ class TrackingPath:
             deviating=deviating,
             mean_shift=shift,
             contact_shift=local,
+            n_markers=np.asarray(self.n_markers, dtype=np.int64),
+            marker_spacing=np.asarray(self.spacing, dtype=np.float64),
             blocked_frames=evidence,
             blocked=blocked,
             track_s=time.perf_counter() - t0,
