@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tactinsert import probe
+from tactinsert.robot import GraspVariation
 
 
 def test_r2_by_hand() -> None:
@@ -61,9 +63,13 @@ def test_probe_command_smoke(tmp_path: Path) -> None:
 
     out = tmp_path / "probe"
     args = ["probe", "--attempts", "20", "--objects", "cuboid,cylinder", "--kept-frames-only"]
-    args += ["--save-features"]
+    args += ["--save-features", "--grasp-tilt-deg", "0.5", "--grasp-x-offset-mm", "0"]
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     res = json.loads((out / "probe.json").read_text())
+    # the grasp variations given on the command line, the others the env's defaults
+    assert res["config"]["grasp"]["tilt"] == pytest.approx(math.radians(0.5))
+    assert res["config"]["grasp"]["x_offset"] == 0.0
+    assert res["config"]["grasp"]["height_offset"] == GraspVariation().height_offset
     for obj in ("cuboid", "cylinder"):
         for mode in probe.MODES:
             assert set(res[obj][mode]) >= {"x", "y", "theta", "alpha"}
@@ -75,6 +81,15 @@ def test_probe_command_smoke(tmp_path: Path) -> None:
     data = np.load(out / "probe_features.npz")
     assert data["error"].shape == (20, 3)
     assert data["feat_markers"].shape == data["feat_flow"].shape == (20, 12 * 4 * 6 * 8)
+
+
+def test_probe_command_rejects_a_negative_grasp_range(tmp_path: Path, capsys) -> None:
+    from tactinsert.cli import main
+
+    args = ["probe", "--attempts", "40", "--grasp-tilt-deg", "-1", "--out", str(tmp_path)]
+    assert main(args) != 0
+    assert "--grasp-tilt-deg: expected a finite value >= 0, got -1.0" in capsys.readouterr().err
+    assert not (tmp_path / "probe.json").exists()
 
 
 def test_pooled_markers_by_hand() -> None:

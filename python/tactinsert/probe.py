@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from tactinsert.robot import GraspVariation
+
 # markers: the simulator's TRUE marker displacements pooled like the flow (the sensor physics
 # without the tracker); truth: the simulator's in-grasp motion (the ceiling of the tactile modes)
 MODES = ("flow", "markers", "rgb", "ft", "truth")
@@ -55,6 +57,7 @@ class ProbeConfig:
     rbf_alphas: tuple[float, ...] = (1e-3, 1e-2, 0.1, 1.0)
     rbf_gamma_scales: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
     render_all_frames: bool = True  # False: render and track only the 12 kept frames (faster)
+    grasp: GraspVariation = field(default_factory=GraspVariation)  # per-attempt grasp variations
 
 
 def pooled_features(obs: np.ndarray, mode: str) -> np.ndarray:
@@ -106,6 +109,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         xy_range=cfg.xy_range,
         theta_range=cfg.theta_range,
         render_all_frames=cfg.render_all_frames,
+        grasp=cfg.grasp,
     )
     feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
     errors, obj_ids, blocked, truth, unstable, raw = [], [], [], [], [], []

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 from pathlib import Path
 
 
@@ -29,6 +31,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="render and track only the 12 kept frames of the 30 (2.5x faster)",
     )
+    p.add_argument(
+        "--grasp-tilt-deg",
+        type=float,
+        default=None,
+        help="range (+-) of the in-grasp tilt noise, degrees (default: the env's, 2)",
+    )
+    p.add_argument(
+        "--grasp-x-offset-mm",
+        type=float,
+        default=None,
+        help="range (+-) of the grasp's offset along the pads, mm (default: the env's, 1)",
+    )
     p.add_argument("--out", type=Path, default=Path("runs/probe"), help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.add_argument(
@@ -42,18 +56,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tactinsert import atomic_io
     from tactinsert.probe import ProbeConfig, markdown, run_probe
+    from tactinsert.robot import GraspVariation
 
     objs = tuple(o.strip() for o in args.objects.split(",") if o.strip())
     if args.attempts < 8 * len(objs):
         raise ValueError(
             f"--attempts: expected at least 8 per object ({8 * len(objs)}), got {args.attempts}"
         )
+    grasp = {}
+    for flag, name, value, unit in (
+        ("--grasp-tilt-deg", "tilt", args.grasp_tilt_deg, math.radians(1.0)),
+        ("--grasp-x-offset-mm", "x_offset", args.grasp_x_offset_mm, 1e-3),
+    ):
+        if value is not None:
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{flag}: expected a finite value >= 0, got {value}")
+            grasp[name] = value * unit
     cfg = ProbeConfig(
         attempts=args.attempts,
         env=args.env,
         objects=objs,
         seed=args.seed,
         render_all_frames=not args.kept_frames_only,
+        grasp=dataclasses.replace(GraspVariation(), **grasp),
     )
     feats = args.out / "probe_features.npz" if args.save_features else None
     res = run_probe(cfg, progress=not args.no_progress, features_out=feats)
