@@ -19,7 +19,10 @@ from tactinsert.agents.sl import (
     action_to_error,
     error_to_action,
     fit_regression,
+    predict,
     regression_mse,
+    scale_output_rows,
+    validation_split,
 )
 from tactinsert.agents.td3 import TD3, TD3Config
 
@@ -308,11 +311,103 @@ def test_fit_regression_learns_a_linear_map_and_sl_acts_with_it() -> None:
     obs = obs.astype(np.float32)
     before = regression_mse(actor, obs[200:], err[200:])
     cfg = RegressionConfig(epochs=30, lr=1e-2, batch_size=50)
-    hist = fit_regression(actor, obs[:200], err[:200], cfg, rng)
+    hist = fit_regression(actor, obs[:200], err[:200], cfg, rng).epoch_losses
     after = regression_mse(actor, obs[200:], err[200:])
     assert hist[-1] < hist[0] and after < 0.1 * before
     pol = SLPolicy(actor, action_scale=np.ones(3))
     np.testing.assert_allclose(pol.predict_error(obs[300:302]), -pol.act_batch(obs[300:302]))
+
+
+def test_early_stopping_and_output_shrinkage_on_a_target_the_input_cannot_predict() -> None:
+    """Few points, many inputs, one target the input determines (x) and one it says nothing
+    about (yaw). Trained to the end the network fits the yaw noise. Early stopping restores the
+    epoch of lowest validation MSE; the per-output shrinkage then cuts the yaw output toward 0
+    and leaves x as it was."""
+    n, d = 120, 64
+    data_rng = np.random.default_rng(1)
+    obs = data_rng.standard_normal((n + 400, d)).astype(np.float32)
+    err = np.zeros((n + 400, 3), np.float32)
+    err[:, 0] = 0.5 * np.tanh(obs[:, 0])  # predictable
+    err[:, 2] = data_rng.uniform(-0.9, 0.9, n + 400)  # unpredictable
+    spec = ActorSpec(kind="mlp", obs_shape=(d,), mlp_hidden=(256, 256))
+    fits, pred = {}, {}
+    for vf, shrink in ((0.0, False), (0.25, False), (0.25, True)):
+        torch.manual_seed(0)
+        actor = build_actor(spec)
+        cfg = RegressionConfig(
+            epochs=150, lr=3e-3, batch_size=30, validation_fraction=vf, shrink_outputs=shrink
+        )
+        fits[vf, shrink] = fit_regression(actor, obs[:n], err[:n], cfg, np.random.default_rng(0))
+        pred[vf, shrink] = predict(actor, obs[n:])
+        if vf and not shrink:
+            res = fits[vf, shrink]
+            assert res.validation_points == 30 and len(res.validation_mse) == 151
+            assert res.best_epoch == int(np.argmin(res.validation_mse))
+            # the restored weights are the best epoch's: the same validation MSE again
+            val = np.sort(np.random.default_rng(0).permutation(n)[:30])
+            again = regression_mse(actor, obs[val], err[val])
+            assert again == pytest.approx(res.validation_mse[res.best_epoch], rel=1e-5)
+    assert fits[0.0, False].best_epoch is None and fits[0.0, False].output_gains is None
+    gains = fits[0.25, True].output_gains
+    assert gains[0] > 0.9 and gains[1] == 0.0 and gains[2] < 0.6, gains
+    # the same network before the shrinkage (same seeds): x untouched, yaw output cut
+    np.testing.assert_allclose(pred[0.25, True][:, 0], pred[0.25, False][:, 0], atol=0.02)
+    assert pred[0.25, True][:, 2].std() < 0.6 * pred[0.25, False][:, 2].std()
+    yaw_mse = {k: float(((p[:, 2] - err[n:, 2]) ** 2).mean()) for k, p in pred.items()}
+    assert yaw_mse[0.25, True] < yaw_mse[0.25, False]
+
+
+def test_validation_split_keeps_groups_whole() -> None:
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(30), rng.integers(1, 8, 30))  # episodes of 1-7 attempts
+    n = len(groups)
+    val, fit = validation_split(n, 0.2, np.random.default_rng(3), groups)
+    assert sorted([*val, *fit]) == list(range(n))
+    assert not set(groups[val]) & set(groups[fit])  # no episode on both sides
+    assert 0.2 * n <= len(val) < 0.2 * n + 7  # whole groups until the fraction is reached
+    plain_val, plain_fit = validation_split(n, 0.2, np.random.default_rng(3))
+    assert len(plain_val) == round(0.2 * n) and len(plain_val) + len(plain_fit) == n
+    assert validation_split(n, 0.0, rng, groups)[0].size == 0
+    with pytest.raises(ValueError, match="groups: expected"):
+        validation_split(n, 0.2, rng, groups[:-1])
+    with pytest.raises(ValueError, match="no point for training"):
+        validation_split(4, 0.5, rng, np.zeros(4, int))
+
+
+def test_scaling_an_output_row_silences_that_output_of_every_actor_kind() -> None:
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    cases = [
+        (ActorSpec(**TINY), rng.standard_normal((5, 12, 4, 24, 32))),
+        (
+            ActorSpec(kind="ft", obs_shape=(32, 5), lstm_hidden=8, mlp_hidden=(8,)),
+            rng.standard_normal((5, 32, 5)),
+        ),
+        (ActorSpec(kind="mlp", obs_shape=(6,), mlp_hidden=(8,)), rng.standard_normal((5, 6))),
+    ]
+    for spec, obs in cases:
+        actor = build_actor(spec)
+        obs = obs.astype(np.float32)
+        before = predict(actor, obs)
+        scale_output_rows(actor, np.array([1.0, 0.0, 1.0]))
+        after = predict(actor, obs)
+        np.testing.assert_array_equal(after[:, 1], 0.0)
+        np.testing.assert_allclose(after[:, [0, 2]], before[:, [0, 2]], rtol=1e-6)
+        with pytest.raises(ValueError, match="gains: expected"):
+            scale_output_rows(actor, np.ones(2))
+
+
+def test_fit_regression_rejects_a_validation_split_that_leaves_nothing() -> None:
+    actor = build_actor(ActorSpec(kind="mlp", obs_shape=(2,), mlp_hidden=(4,)))
+    obs, err = np.zeros((3, 2), np.float32), np.zeros((3, 3), np.float32)
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="validation_fraction"):
+        fit_regression(actor, obs, err, RegressionConfig(validation_fraction=1.0), rng)
+    with pytest.raises(ValueError, match="leaves 0 for validation"):
+        fit_regression(actor, obs, err, RegressionConfig(validation_fraction=0.1), rng)
+    with pytest.raises(ValueError, match="shrink_outputs: needs a validation split"):
+        cfg = RegressionConfig(validation_fraction=0.0, shrink_outputs=True)
+        fit_regression(actor, obs, err, cfg, rng)
 
 
 def test_load_policy_from_file_and_folder(tmp_path) -> None:

@@ -240,7 +240,7 @@ def test_each_config_trains_end_to_end_on_the_fake_env(tmp_path, name) -> None:
 
 
 def test_curriculum_runs_through_its_stages_in_order(tmp_path) -> None:
-    run = train(tiny("rl_star", budget=40), tmp_path / "r", progress=False)
+    run = train(tiny("rl_star", budget=60), tmp_path / "r", progress=False)
     rows = read_metrics(run)
     stages = [int(r["stage"]) for r in rows]
     assert stages == sorted(stages) and stages[-1] == 6  # reached the hole
@@ -347,10 +347,14 @@ def test_bootstrap_lowers_the_heldout_error(tmp_path) -> None:
     )
     run = train(cfg, tmp_path / "b", progress=False)
     res = json.loads((run / "bootstrap.json").read_text())
-    assert res["train_points"] == 300 and res["heldout_points"] == 100
+    # 20 % of the 300 points (whole episodes) validate the early stopping and the shrinkage
+    assert res["train_points"] + res["validation_points"] == 300 and res["heldout_points"] == 100
+    assert 60 <= res["validation_points"] < 120
+    assert res["best_epoch"] == int(np.argmin(res["validation_mse"]))
     # The fake line wall reveals x only: the x error must drop well below the untrained actor's.
     assert res["heldout_after"]["rmse_x_mm"] < 0.5 * res["heldout_before"]["rmse_x_mm"]
     assert res["heldout_after"]["mse"] < res["heldout_before"]["mse"]
+    assert res["output_gains"][0] > 0.5  # x kept
 
 
 def test_bootstrap_snapshot_is_the_actor_the_rl_phase_started_from(tmp_path) -> None:
@@ -365,7 +369,7 @@ def test_bootstrap_snapshot_is_the_actor_the_rl_phase_started_from(tmp_path) -> 
 
 
 def test_ctrl_c_stops_after_the_episode_with_a_usable_checkpoint(tmp_path, monkeypatch) -> None:
-    cfg = tiny("rl_no_curriculum", budget=40)
+    cfg = tiny("rl_no_curriculum", budget=80)  # more than the 4 episodes it is stopped after
     original = Trainer.run_episode
 
     def interrupted(self):

@@ -42,7 +42,7 @@ def test_rl_ft_on_the_simulator(tmp_path) -> None:
     ck = load_checkpoint(run / "checkpoint.pt")
     assert ck["counters"]["attempts_total"] >= 15 and ck["counters"]["finished"]
     boot = json.loads((run / "bootstrap.json").read_text())
-    assert boot["train_points"] == 12 and boot["heldout_points"] == 6
+    assert boot["train_points"] + boot["validation_points"] == 12 and boot["heldout_points"] == 6
     a = load_policy(run).act(np.zeros((32, 5), np.float32))
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
 
@@ -62,7 +62,8 @@ def test_tactile_configs_on_the_simulator(tmp_path, name) -> None:
     assert load_checkpoint(run / "checkpoint.pt")["counters"]["finished"]
     if name == "sl":
         assert {r["env"] for r in rows} == {"line_wall", "corner_wall", "u_wall", "hole"}
-        assert json.loads((run / "sl.json").read_text())["train_points"] == 12
+        sl = json.loads((run / "sl.json").read_text())
+        assert sl["train_points"] + sl["validation_points"] == 12
 
 
 def test_resume_is_bit_for_bit_on_the_simulator(tmp_path) -> None:

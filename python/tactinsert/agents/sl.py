@@ -9,7 +9,7 @@ random-policy attempts in the line-wall env bootstraps the RL actor.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
@@ -24,6 +24,17 @@ class RegressionConfig:
     batch_size: int = 32
     lr: float = 3e-4
     weight_decay: float = 0.0
+    # Early stopping: this fraction of the training points is held back, and the weights of the
+    # epoch with the lowest MSE on it are kept (0: train on everything for ``epochs``). Without
+    # it the big actor fits noise wherever the observation says nothing about the target: the
+    # line-wall bootstrap and the SL policy both came out with ~3 deg of yaw action per attempt
+    # that is uncorrelated with the yaw error (docs/results.md, session 4).
+    validation_fraction: float = 0.2
+    # With a validation split: also shrink each output toward zero by the gain that fits it
+    # best on the held-back points, clip(<pred, target> / <pred, pred>, 0, 1), applied to the
+    # output layer's row of that output (``shrink_outputs``). An output that the observation
+    # cannot predict gets a gain near 0 and stops moving the robot at random.
+    shrink_outputs: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -54,25 +65,94 @@ def regression_mse(actor: nn.Module, obs: np.ndarray, targets: np.ndarray) -> fl
     return float(np.mean((predict(actor, obs) - targets) ** 2))
 
 
+def validation_split(
+    n: int, fraction: float, rng: np.random.Generator, groups: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(validation, training) indices of ``n`` points: about ``fraction`` of them held back at
+    random, whole ``groups`` (N,) at a time when given (a group is never split)."""
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"validation_fraction: expected in [0, 1), got {fraction}")
+    n_val = int(round(fraction * n))
+    if fraction > 0 and not 1 <= n_val < n:
+        raise ValueError(
+            f"validation_fraction {fraction} of {n} points leaves "
+            f"{n_val} for validation and {n - n_val} for training; need at least one each"
+        )
+    if groups is None:
+        order = rng.permutation(n)
+        return np.sort(order[:n_val]), order[n_val:]
+    groups = np.asarray(groups)
+    if groups.shape != (n,):
+        raise ValueError(f"groups: expected ({n},), got {groups.shape}")
+    held: list[np.ndarray] = []
+    count = 0
+    for g in rng.permutation(np.unique(groups)) if n_val else ():
+        if count >= n_val:
+            break
+        held.append(np.flatnonzero(groups == g))
+        count += len(held[-1])
+    val_idx = np.sort(np.concatenate(held)) if held else np.zeros(0, np.int64)
+    fit_idx = rng.permutation(np.setdiff1d(np.arange(n), val_idx))
+    if n_val and not len(fit_idx):
+        raise ValueError("validation_fraction: the groups leave no point for training")
+    return val_idx, fit_idx
+
+
+@dataclass
+class FitResult:
+    """What ``fit_regression`` did: the mean training loss of each epoch and, with early
+    stopping, the validation MSE of each epoch (epoch 0: before training) and the epoch kept."""
+
+    epoch_losses: list[float]
+    validation_mse: list[float] = field(default_factory=list)
+    best_epoch: int | None = None
+    validation_points: int = 0
+    output_gains: list[float] | None = None  # per output, with ``shrink_outputs``
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
 def fit_regression(
     actor: nn.Module,
     obs: np.ndarray,
     targets: np.ndarray,
     config: RegressionConfig,
     rng: np.random.Generator,
-) -> list[float]:
-    """Train ``actor`` to output ``targets`` with MSE; returns the mean loss of each epoch."""
+    groups: np.ndarray | None = None,
+) -> FitResult:
+    """Train ``actor`` to output ``targets`` with MSE. With ``config.validation_fraction`` > 0 a
+    random part of the points is held back and the weights of the epoch with the lowest
+    validation MSE are restored at the end (epoch 0, the untrained weights, included).
+    ``groups`` (N,): points of one group (the attempts of one episode: same grasp, same yaw
+    error) go to the same side of that split, so that validation does not reward recognising an
+    episode seen in training."""
     if len(obs) != len(targets) or len(obs) == 0:
         raise ValueError(
             f"obs/targets: expected the same non-zero length, got {len(obs)}, {len(targets)}"
         )
+    val_idx, fit_idx = validation_split(len(obs), config.validation_fraction, rng, groups)
+    n_val = len(val_idx)
     dev = next(actor.parameters()).device
     opt = torch.optim.Adam(actor.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     y_all = torch.as_tensor(targets, dtype=torch.float32)
-    history = []
+    result = FitResult(epoch_losses=[], validation_points=n_val)
+    best_state = None
+
+    def validate(epoch: int) -> None:
+        nonlocal best_state
+        mse = regression_mse(actor.eval(), obs[val_idx], targets[val_idx])
+        actor.train()
+        result.validation_mse.append(mse)
+        if result.best_epoch is None or mse < result.validation_mse[result.best_epoch]:
+            result.best_epoch = epoch
+            best_state = {k: v.detach().clone() for k, v in actor.state_dict().items()}
+
+    if n_val:
+        validate(0)
     actor.train()
-    for _ in range(config.epochs):
-        perm = rng.permutation(len(obs))
+    for epoch in range(1, config.epochs + 1):
+        perm = fit_idx[rng.permutation(len(fit_idx))]
         total = 0.0
         for i in range(0, len(perm), config.batch_size):
             idx = perm[i : i + config.batch_size]
@@ -82,8 +162,44 @@ def fit_regression(
             loss.backward()
             opt.step()
             total += float(loss.item()) * len(idx)
-        history.append(total / len(perm))
-    return history
+        result.epoch_losses.append(total / len(perm))
+        if n_val:
+            validate(epoch)
+    if best_state is not None:
+        actor.load_state_dict(best_state)
+    if config.shrink_outputs:
+        if not n_val:
+            raise ValueError("shrink_outputs: needs a validation split (validation_fraction > 0)")
+        pred = predict(actor.eval(), obs[val_idx]).astype(np.float64)
+        y = np.asarray(targets[val_idx], dtype=np.float64)
+        gains = np.clip((pred * y).sum(0) / np.maximum((pred**2).sum(0), 1e-12), 0.0, 1.0)
+        scale_output_rows(actor, gains)
+        result.output_gains = [float(g) for g in gains]
+    return result
+
+
+def output_layer(actor: nn.Module) -> nn.Linear:
+    """The actor's last linear layer (its rows are the outputs, before the tanh)."""
+    last = None
+    for m in actor.modules():
+        if isinstance(m, nn.Linear):
+            last = m
+    if last is None:
+        raise ValueError("output_layer: the actor has no linear layer")
+    return last
+
+
+@torch.no_grad()
+def scale_output_rows(actor: nn.Module, gains: np.ndarray) -> None:
+    """Multiplies output k's pre-tanh activation by ``gains[k]`` (its row of weights and bias):
+    for the small outputs it is meant for, tanh(g z) ~ g tanh(z)."""
+    layer = output_layer(actor)
+    g = torch.as_tensor(np.asarray(gains, dtype=np.float32), device=layer.weight.device)
+    if g.shape != (layer.out_features,):
+        raise ValueError(f"gains: expected ({layer.out_features},), got {tuple(g.shape)}")
+    layer.weight.mul_(g[:, None])
+    if layer.bias is not None:
+        layer.bias.mul_(g)
 
 
 class SLPolicy:

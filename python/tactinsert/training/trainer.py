@@ -153,6 +153,7 @@ class Collected:
     episodes: list[tuple[np.ndarray, np.ndarray, list[tuple]]]  # (obs0, state0, transitions)
     rows: list[dict]  # per-episode metrics of the collection
     attempts: int = 0
+    groups: list[int] = dataclasses.field(default_factory=list)  # the episode of each observation
 
 
 class Trainer:
@@ -221,6 +222,7 @@ class Trainer:
                 continue
             c.obs.append(np.asarray(obs))
             c.errors.append(np.asarray(info["error"], np.float64))
+            c.groups.append(i)
             obs0, state0, trans, ret = np.asarray(obs), self.state_of(info), [], 0.0
             succ = bool(info.get("success", False))
             over = bool(info.get("done_at_reset", False) or succ or info.get("unstable", False))
@@ -233,6 +235,7 @@ class Trainer:
                 if not info.get("failed", False):  # out of bounds: no attempt, zero observation
                     c.obs.append(np.asarray(obs))
                     c.errors.append(np.asarray(info["error"], np.float64))
+                    c.groups.append(i)
                 trans.append((a, float(r), np.asarray(obs), self.state_of(info), bool(term)))
                 ret += float(r)
                 succ = bool(info.get("success", False))
@@ -274,17 +277,22 @@ class Trainer:
         mean, std = channel_stats(torch.as_tensor(x), self.agent.actor.channel_axis)
         self.agent.actor.set_normalization(mean, std)
         before = self._regression_report(xh, yh)
-        losses = fit_regression(self.agent.actor, x, y, reg, self.rng)
+        groups = np.asarray(train.groups) if len(train.groups) == len(x) else None
+        fit = fit_regression(self.agent.actor, x, y, reg, self.rng, groups=groups)
         after = self._regression_report(xh, yh)
         self.agent.sync_actor_target()
         zero = float(np.mean(yh**2))
         return {
-            "train_points": len(x),
+            "train_points": len(x) - fit.validation_points,
+            "validation_points": fit.validation_points,
             "heldout_points": len(xh),
             "heldout_before": before,
             "heldout_after": after,
             "heldout_mse_of_zero_action": zero,
-            "epoch_losses": losses,
+            "epoch_losses": fit.epoch_losses,
+            "validation_mse": fit.validation_mse,
+            "best_epoch": fit.best_epoch,
+            "output_gains": fit.output_gains,
         }
 
     # -- the RL loop ---------------------------------------------------------------------------
@@ -470,6 +478,7 @@ class Trainer:
             )
             train.obs += c.obs
             train.errors += c.errors
+            train.groups += [g + (k << 32) for g in c.groups]  # distinct across envs
             held.obs += h.obs
             held.errors += h.errors
             for row in c.rows:
