@@ -5,6 +5,10 @@ acts as minus its prediction. To share the architecture (tanh-bounded output) wi
 the network regresses the error in action units, ``-error / ACTION_SCALE`` clipped to [-1, 1],
 so its output *is* the action: ``predicted_error = -output * ACTION_SCALE``. The same fit on 300
 random-policy attempts in the line-wall env bootstraps the RL actor.
+
+The fit holds back a fifth of the points (whole episodes), keeps the epoch that predicts them
+best, and shrinks each output by the gain that fits them best (``RegressionConfig``): an output
+the observation cannot predict (the yaw, from one attempt) is pulled toward "do not move".
 """
 
 from __future__ import annotations
@@ -108,9 +112,6 @@ class FitResult:
     best_epoch: int | None = None
     validation_points: int = 0
     output_gains: list[float] | None = None  # per output, with ``shrink_outputs``
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def fit_regression(
