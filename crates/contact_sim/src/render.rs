@@ -6,7 +6,9 @@
 //! Per frame: copy the background with noise from the tile at a seeded offset, re-shade only
 //! the contact patch's bounding box (normals of the indentation plus the object's texture on
 //! the coarse grid, bilinearly interpolated to pixels), then stamp each marker sprite at its
-//! displaced position. Cost: one pass over the image plus work proportional to the patch.
+//! displaced position. The image is composed in bands of rows in a cached scratch buffer and
+//! each band streamed to the output with non-temporal stores. Cost: one pass over the image
+//! plus work proportional to the patch.
 
 use rayon::prelude::*;
 
