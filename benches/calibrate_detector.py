@@ -62,14 +62,11 @@ def decisions(det: BlockedDetector, d: dict[str, np.ndarray]) -> np.ndarray:
     n = len(d["truth_blocked"])
     out = np.zeros(n, dtype=bool)
     for i in range(n):
-        ev = det.frame_evidence(
-            d["deviating"][i],
-            d["mean_shift"][i],
-            d["n_markers"][i],
-            d["spacing"][i],
-            contact_shift=d["contact_shift"][i],
+        _, out[i] = det.evidence_and_decision(
+            *(d[k][i] for k in ("deviating", "mean_shift", "n_markers", "spacing")),
+            d["contact_shift"][i],
+            d["frame_times"][i],
         )
-        out[i] = det.decide(ev, d["frame_times"][i])
     return out
 
 

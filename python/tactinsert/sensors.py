@@ -114,6 +114,19 @@ class BlockedDetector:
             return np.zeros(dy.shape[0])
         return np.percentile(dy, self.contact_percentile, axis=-1)
 
+    def evidence_and_decision(
+        self,
+        deviating: np.ndarray,
+        mean_shift: np.ndarray,
+        n_markers: Sequence[int],
+        spacing: Sequence[float],
+        contact_shift: np.ndarray | None,
+        frame_times: np.ndarray,
+    ) -> tuple[np.ndarray, bool]:
+        """``frame_evidence`` of an attempt's tracker statistics and its ``decide``."""
+        ev = self.frame_evidence(deviating, mean_shift, n_markers, spacing, contact_shift)
+        return ev, self.decide(ev, frame_times)
+
     def decide(self, evidence: np.ndarray, frame_times: np.ndarray) -> bool:
         """True when the evidence (F,) holds over ``persist_s`` s in a row (times (F,) s; a
         frame counts for the interval up to the next one, the last for the median interval)."""
@@ -191,10 +204,9 @@ class TrackingPath:
         other fields)."""
         t0 = time.perf_counter()
         flow, contact, slip, deviating, shift, local = self.analyse(rgb, detector)
-        evidence = detector.frame_evidence(
-            deviating, shift, self.n_markers, self.spacing, contact_shift=local
+        evidence, blocked = detector.evidence_and_decision(
+            deviating, shift, self.n_markers, self.spacing, local, frame_times
         )
-        blocked = detector.decide(evidence, frame_times)
         return TactileReading(
             rgb=rgb,
             flow=flow,

@@ -277,8 +277,7 @@ class Trainer:
         mean, std = channel_stats(torch.as_tensor(x), self.agent.actor.channel_axis)
         self.agent.actor.set_normalization(mean, std)
         before = self._regression_report(xh, yh)
-        groups = np.asarray(train.groups) if len(train.groups) == len(x) else None
-        fit = fit_regression(self.agent.actor, x, y, reg, self.rng, groups=groups)
+        fit = fit_regression(self.agent.actor, x, y, reg, self.rng, groups=np.asarray(train.groups))
         after = self._regression_report(xh, yh)
         self.agent.sync_actor_target()
         zero = float(np.mean(yh**2))
