@@ -425,3 +425,47 @@ def test_load_policy_from_file_and_folder(tmp_path) -> None:
         load_policy(tmp_path / "bad.pt")
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path / "missing")
+
+
+class _QuadraticCritic(torch.nn.Module):
+    """Q(s, a) = -|a - s|^2: the best action is the state (a TwinCritic's q1_only interface)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.unused = torch.nn.Parameter(torch.zeros(1))
+
+    def q1_only(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return -((action - state) ** 2).sum(-1)
+
+
+def test_critic_gains_keep_a_useful_output_and_silence_a_random_one() -> None:
+    from tactinsert.agents.calibration import critic_gains
+
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-0.5, 0.5, (400, 3)).astype(np.float32)
+    a = np.stack(
+        [
+            s[:, 0],  # exactly right: gain 1
+            0.5 * s[:, 1],  # right direction, too small: still the largest gain tried
+            rng.uniform(-0.5, 0.5, 400),  # uncorrelated with its target: gain ~0
+        ],
+        axis=1,
+    ).astype(np.float32)
+    r = critic_gains(_QuadraticCritic(), s, a, grid=11, sweeps=3)
+    assert r.gains[0] == 1.0 and r.gains[1] == 1.0
+    assert r.gains[2] <= 0.1
+    assert r.q_after > r.q_before and r.points == 400 and len(r.curves) == 3
+    # the search's value is the critic's at the chosen gains
+    chosen = np.tanh(np.arctanh(a) * np.asarray(r.gains, np.float32))
+    assert r.q_after == pytest.approx(float(-((chosen - s) ** 2).sum(1).mean()), rel=1e-5)
+
+
+def test_critic_gains_validate_their_input() -> None:
+    from tactinsert.agents.calibration import critic_gains
+
+    c = _QuadraticCritic()
+    with pytest.raises(ValueError, match="states/actions"):
+        critic_gains(c, np.zeros((4, 3)), np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="grid"):
+        critic_gains(c, np.zeros((4, 3)), np.zeros((4, 3)), grid=1)
+    assert critic_gains(c, np.zeros((0, 3)), np.zeros((0, 3))).gains == [1.0, 1.0, 1.0]

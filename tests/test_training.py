@@ -57,6 +57,7 @@ def tiny(name: str, budget: int = 30, **over) -> C.TrainConfig:
             heldout_attempts=8,
             regression=dataclasses.replace(cfg.sl.regression, epochs=2),
         ),
+        calibration=dataclasses.replace(cfg.calibration, episodes=4, grid=5),
         run=dataclasses.replace(cfg.run, tensorboard=False, checkpoint_every=3),
     )
     return dataclasses.replace(cfg, **over)
@@ -308,6 +309,47 @@ def test_resume_is_bit_for_bit(tmp_path) -> None:
     assert [[r[k] for k in keys] for r in ra] == [[r[k] for k in keys] for r in rb]
     assert a["replay"]["size"] == b["replay"]["size"]
     np.testing.assert_array_equal(a["replay"]["obs"], b["replay"]["obs"])
+    # the part run calibrated at its end without disturbing the RNGs; both ends calibrated alike
+    for k in ("gains", "q_before", "q_after", "points", "env_attempts"):
+        assert a["calibration"][k] == b["calibration"][k], k
+
+
+def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
+    from tactinsert.agents.sl import output_layer
+
+    run = train(tiny("rl_no_curriculum", budget=30), tmp_path / "run", progress=False)
+    ck = load_checkpoint(run / "checkpoint.pt")
+    cal = json.loads((run / "calibration.json").read_text())
+    assert cal == json.loads(json.dumps(ck["calibration"]))
+    assert cal["episodes"] == 4 and cal["env"] == "hole" and cal["points"] > 0
+    assert len(cal["gains"]) == 3 and all(0.0 <= g <= 1.0 for g in cal["gains"])
+    assert cal["q_after"] >= cal["q_before"]  # gains of 1 are among those tried
+    assert json.loads((run / "summary.json").read_text())["calibration"]["gains"] == cal["gains"]
+    trained, policy = ck["agent"]["actor"], torch.load(run / "policy.pt", weights_only=True)
+    assert policy["meta"]["calibration_gains"] == cal["gains"]
+    actor = load_policy(run).actor
+    head = next(n for n, m in actor.named_modules() if m is output_layer(actor))
+    g = torch.tensor(cal["gains"], dtype=torch.float32)
+    for k, v in policy["actor"].items():
+        if k == f"{head}.weight":
+            torch.testing.assert_close(v, trained[k] * g[:, None])
+        elif k == f"{head}.bias":
+            torch.testing.assert_close(v, trained[k] * g)
+        else:
+            assert torch.equal(v, trained[k]), k
+    # resuming the finished run neither trains nor calibrates again
+    again = train(tiny("rl_no_curriculum", budget=30), run, resume=True, progress=False)
+    assert load_checkpoint(again / "checkpoint.pt")["calibration"]["gains"] == cal["gains"]
+
+
+def test_calibration_off_leaves_the_trained_actor(tmp_path) -> None:
+    cfg = tiny("rl_ft", budget=10)
+    cfg = dataclasses.replace(cfg, calibration=dataclasses.replace(cfg.calibration, episodes=0))
+    run = train(cfg, tmp_path / "run", progress=False)
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["calibration"] is None and not (run / "calibration.json").exists()
+    policy = torch.load(run / "policy.pt", weights_only=True)["actor"]
+    assert all(torch.equal(policy[k], v) for k, v in ck["agent"]["actor"].items())
 
 
 def test_frozen_phase_leaves_the_actor_unchanged(tmp_path) -> None:
@@ -362,7 +404,8 @@ def test_bootstrap_snapshot_is_the_actor_the_rl_phase_started_from(tmp_path) -> 
     long = train(cfg, tmp_path / "long", progress=False)
     short = train(cfg, tmp_path / "short", budget=1, progress=False)  # frozen actor: no RL step
     snap = torch.load(long / "bootstrap_policy.pt", weights_only=True)["actor"]
-    stopped = torch.load(short / "policy.pt", weights_only=True)["actor"]
+    # the actor as trained (policy.pt is the calibrated one)
+    stopped = load_checkpoint(short / "checkpoint.pt")["agent"]["actor"]
     final = torch.load(long / "policy.pt", weights_only=True)["actor"]
     assert all(torch.equal(snap[k], stopped[k]) for k in snap)
     assert any(not torch.equal(snap[k], final[k]) for k in snap)  # RL moved the actor on

@@ -74,6 +74,18 @@ class BootstrapConfig:
     regression: RegressionConfig = field(default_factory=RegressionConfig)
 
 
+@dataclass
+class CalibrationConfig:
+    """After RL: per-output gains of the actor chosen by the critic on fresh attempts
+    (``tactinsert.agents.calibration``; the reason is there). The attempts are episodes of the
+    deterministic policy in the last curriculum stage, objects in turn; they are not RL data and
+    not counted in ``budget`` (the run's summary reports them)."""
+
+    episodes: int = 80  # 0: no calibration, the policy is the actor as trained
+    grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
+    sweeps: int = 3  # coordinate-ascent passes over the outputs
+
+
 # -- the curriculum's stop rule, derived from the reward ------------------------------------
 #
 # The paper's rule: a stage ends when the mean reward of the last 30 episodes is above a
@@ -227,6 +239,7 @@ class TrainConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     sl: SLConfig = field(default_factory=SLConfig)
@@ -366,6 +379,7 @@ def quick(cfg: TrainConfig, budget: int = QUICK_BUDGET) -> TrainConfig:
             heldout_attempts=30,
             regression=RegressionConfig(epochs=20),
         ),
+        calibration=dataclasses.replace(cfg.calibration, episodes=30),
         curriculum=dataclasses.replace(cfg.curriculum, stages=stages, window=10),
         exploration=dataclasses.replace(cfg.exploration, frozen_episodes=5),
         sl=sl,

@@ -7,12 +7,18 @@ metrics so far. The env is reseeded at every reset from ``(seed, episode)``, so 
 at a boundary is a function of the counters and ``--resume`` continues exactly: on CPU, N
 episodes, stop, resume, M more gives bit-for-bit the parameters and losses of N + M straight.
 
+When RL ends, the actor's outputs are calibrated (``tactinsert.agents.calibration``): episodes
+of the deterministic policy in the last stage, then per-output gains chosen by the critic.
+``policy.pt`` is the calibrated actor; the checkpoint keeps the actor as trained and the gains
+(``calibration.json``), so that a resume with a larger budget trains on and calibrates again.
+
 Ctrl-C once: finish the current episode, write the checkpoint, stop. Twice: stop at once (the
 last periodic checkpoint is intact, since every write is atomic).
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import io
@@ -33,9 +39,10 @@ import torch
 
 from tactinsert import atomic_io
 from tactinsert.agents import policy_payload
+from tactinsert.agents.calibration import critic_gains
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.sl import error_to_action, fit_regression, predict
+from tactinsert.agents.sl import error_to_action, fit_regression, predict, scale_output_rows
 from tactinsert.agents.td3 import TD3
 from tactinsert.training.config import StageConfig, TrainConfig, get_config
 from tactinsert.training.curriculum import Curriculum
@@ -59,7 +66,7 @@ METRIC_FIELDS = (
     "acted",
 )
 # Offsets that keep the per-episode env seeds of the phases apart.
-_SEED_RL, _SEED_BOOT, _SEED_HELDOUT, _SEED_SL = 0, 1 << 20, 2 << 20, 3 << 20
+_SEED_RL, _SEED_BOOT, _SEED_HELDOUT, _SEED_SL, _SEED_CALIB = 0, 1 << 20, 2 << 20, 3 << 20, 4 << 20
 
 
 def make_env(cfg: TrainConfig, env_name: str) -> Any:
@@ -191,6 +198,7 @@ class Trainer:
         self.finished = False
         self.metrics: list[dict] = []
         self.bootstrap_result: dict | None = None
+        self.calibration: dict | None = None  # the gains of the last calibration, if any
         self.seconds = {"env": 0.0, "update": 0.0, "bootstrap": 0.0}
         # Process CPU time of the RL loop's env steps and updates (all threads of this process):
         # on the shared machine a steadier measure of the work than the wall time.
@@ -446,7 +454,59 @@ class Trainer:
             bar.close()
         if self.curriculum.done or self.attempts_total >= cfg.budget:
             self.finished = True
+        if self.finished and self.calibration is None and cfg.calibration.episodes > 0:
+            self.calibrate()
         self.save()
+
+    def calibrate(self) -> None:
+        """Episodes of the deterministic actor in the last stage (objects in turn, env seeds of
+        their own; no draw from the trainer's RNG, so a later resume stays exact), then the
+        per-output gains the critic prefers on the attempts where it acted."""
+        c = self.cfg.calibration
+        stage = self.cfg.curriculum.stages[-1]
+        t0 = time.perf_counter()
+        states, actions = [], []
+        attempts = 0
+        for i in range(c.episodes):
+            obj = stage.objects[i % len(stage.objects)]
+            seed = episode_seed(self.cfg.seed, _SEED_CALIB, i)
+            obs, info = self.env.reset(seed=seed, options={"env": stage.env, "object": obj})
+            over = bool(
+                info.get("done_at_reset", False)
+                or info.get("success", False)
+                or info.get("unstable", False)
+            )
+            while not over:
+                a = self.agent.act(obs)
+                states.append(self.state_of(info))
+                actions.append(a)
+                obs, _, term, trunc, info = self.env.step(a)
+                over = bool(term or trunc or info.get("unstable", False))
+            attempts += int(info.get("attempts", 1))
+        dim = len(self.scale)
+        search = critic_gains(
+            self.agent.critic,
+            np.asarray(states, np.float32).reshape(-1, dim),
+            np.asarray(actions, np.float32).reshape(-1, dim),
+            c.grid,
+            c.sweeps,
+        )
+        self.calibration = {
+            "env": stage.env,
+            "objects": list(stage.objects),
+            "episodes": c.episodes,
+            "env_attempts": attempts,
+            **search.to_dict(),
+            "seconds": time.perf_counter() - t0,
+        }
+        atomic_io.write_json(self.out / "calibration.json", self.calibration)
+        if self.progress:
+            g = ", ".join(f"{v:.2f}" for v in search.gains)
+            print(
+                f"calibration: gains ({g}) from {search.points} attempts of {c.episodes} "
+                f"episodes; critic's mean Q {search.q_before:.2f} -> {search.q_after:.2f}",
+                flush=True,
+            )
 
     def _log(self, row: dict, recent: deque) -> None:
         self._write_metrics()
@@ -514,8 +574,13 @@ class Trainer:
         atomic_io.write_text(self.out / "metrics.csv", buf.getvalue())
 
     def policy(self) -> dict[str, Any]:
+        """The deployable policy: the actor, scaled by the calibration's gains if there are."""
+        actor = self.agent.actor
+        if self.calibration is not None:
+            actor = copy.deepcopy(actor)
+            scale_output_rows(actor, np.asarray(self.calibration["gains"]))
         return policy_payload(
-            self.agent.actor,
+            actor,
             self.spec,
             algo=self.cfg.algo,
             config=self.cfg.name,
@@ -523,6 +588,7 @@ class Trainer:
             action_scale=self.scale.tolist(),
             episode=self.episode,
             attempts_total=self.attempts_total,
+            calibration_gains=None if self.calibration is None else self.calibration["gains"],
         )
 
     def checkpoint(self) -> dict[str, Any]:
@@ -551,6 +617,7 @@ class Trainer:
             },
             "metrics": list(self.metrics),
             "bootstrap": self.bootstrap_result,
+            "calibration": self.calibration,
         }
 
     def save(self) -> None:
@@ -580,6 +647,7 @@ class Trainer:
         self.cpu_seconds = dict(c.get("cpu_seconds", {"env": 0.0, "update": 0.0}))
         self.metrics = list(ck["metrics"])
         self.bootstrap_result = ck["bootstrap"]
+        self.calibration = ck.get("calibration")  # absent in runs from before calibration
 
     def open_writer(self, purge_step: int | None) -> None:
         if not self.cfg.run.tensorboard:
@@ -648,6 +716,7 @@ def train(
         trainer.load(ck)
         if trainer.attempts_total < cfg.budget and not trainer.curriculum.done:
             trainer.finished = False
+            trainer.calibration = None  # the actor trains on: its gains are chosen again
     atomic_io.write_json(out / "config.json", cfg.to_dict())
     trainer.open_writer(purge_step=trainer.attempts_total if ck is not None else None)
     try:
@@ -682,6 +751,9 @@ def summary(trainer: Trainer) -> dict[str, Any]:
         "bootstrap": None
         if trainer.bootstrap_result is None
         else {k: v for k, v in trainer.bootstrap_result.items() if k != "epoch_losses"},
+        "calibration": None
+        if trainer.calibration is None
+        else {k: v for k, v in trainer.calibration.items() if k != "curves"},
     }
 
 

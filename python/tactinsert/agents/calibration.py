@@ -1,0 +1,112 @@
+"""Output gains of a trained actor, chosen by its critic on attempts the actor never trained on.
+
+TD3's actor is pushed along dQ/da of each replayed sample. The asymmetric critic sees the true
+error, so on an axis that the observation cannot predict (the yaw, from one attempt: probe
+R^2 ~ 0) that gradient points to each sample's own yaw, and the big actor learns to reproduce
+it from whatever in the frames tells the samples apart: an action that moves the robot by a
+few degrees at random on new attempts (docs/results.md, session 4: the trained RL*'s yaw
+actions spread 2.6 deg, its bootstrap's 0.12). The same over-fitting, milder, affects x.
+
+The remedy is the one ``agents.sl`` uses for the regression, with the critic as the judge: on
+fresh attempts of the deterministic policy, scale each output's pre-tanh activation by the gain
+g_k in [0, 1] that maximises the critic's mean value Q1(s, tanh(g * z)) (coordinate ascent on a
+grid). An output that helps keeps g ~ 1; one that moves at random is pulled toward "do not
+move". The gains multiply the output layer's rows (``scale_output_rows``), so the calibrated
+policy is the same network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tactinsert.agents.networks import TwinCritic
+
+_TANH_LIMIT = 1.0 - 1e-6  # actions are tanh outputs; atanh of the clip stays finite
+
+
+@dataclass
+class GainSearch:
+    """The gains ``critic_gains`` chose and the critic's mean value before and after."""
+
+    gains: list[float]
+    q_before: float  # mean Q1 at gains 1 (the actor as trained)
+    q_after: float  # mean Q1 at the chosen gains
+    points: int  # attempts the search averaged over
+    curves: list[list[float]]  # per output, mean Q1 along the grid at the others' final gains
+
+    def to_dict(self) -> dict:
+        return {
+            "gains": self.gains,
+            "q_before": self.q_before,
+            "q_after": self.q_after,
+            "points": self.points,
+            "curves": self.curves,
+        }
+
+
+@torch.no_grad()
+def critic_gains(
+    critic: TwinCritic,
+    states: np.ndarray,
+    actions: np.ndarray,
+    grid: int = 21,
+    sweeps: int = 3,
+) -> GainSearch:
+    """Per-output gains in [0, 1] maximising the mean of Q1(state, tanh(g * atanh(action))).
+
+    ``states`` (N, S): the critic's input at each attempt; ``actions`` (N, A): the actor's
+    deterministic actions there, in (-1, 1). Coordinate ascent over the outputs on ``grid``
+    evenly spaced gains, ``sweeps`` passes; a tie keeps the larger gain (the actor as trained
+    wins unless the critic prefers a smaller step). N = 0 gives gains of 1.
+    """
+    states = np.asarray(states, np.float32)
+    actions = np.asarray(actions, np.float32)
+    if states.ndim != 2 or actions.ndim != 2 or len(states) != len(actions):
+        raise ValueError(
+            f"states/actions: expected (N, S) and (N, A), got {states.shape} and {actions.shape}"
+        )
+    if grid < 2 or sweeps < 1:
+        raise ValueError(f"grid >= 2 and sweeps >= 1 expected, got {grid} and {sweeps}")
+    dim = actions.shape[1]
+    if len(states) == 0:
+        return GainSearch([1.0] * dim, float("nan"), float("nan"), 0, [])
+    dev = next(critic.parameters()).device
+    s = torch.as_tensor(states, device=dev)
+    z = torch.atanh(torch.as_tensor(actions, device=dev).clamp(-_TANH_LIMIT, _TANH_LIMIT))
+    values = np.linspace(0.0, 1.0, grid)
+    was_training = critic.training
+    critic.eval()
+
+    def mean_q(g: np.ndarray) -> float:
+        a = torch.tanh(z * torch.as_tensor(g, dtype=torch.float32, device=dev))
+        return float(critic.q1_only(s, a).mean())
+
+    def curve(g: np.ndarray, k: int) -> list[float]:
+        out = []
+        for v in values:
+            trial = g.copy()
+            trial[k] = v
+            out.append(mean_q(trial))
+        return out
+
+    gains = np.ones(dim)
+    q_before = mean_q(gains)
+    for _ in range(sweeps):
+        previous = gains.copy()
+        for k in range(dim):
+            q = np.asarray(curve(gains, k))
+            gains[k] = values[np.flatnonzero(q == q.max())[-1]]
+        if np.array_equal(gains, previous):
+            break
+    curves = [curve(gains, k) for k in range(dim)]
+    critic.train(was_training)
+    return GainSearch(
+        gains=[float(g) for g in gains],
+        q_before=q_before,
+        q_after=mean_q(gains),
+        points=len(states),
+        curves=curves,
+    )
