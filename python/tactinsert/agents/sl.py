@@ -171,12 +171,18 @@ def fit_regression(
     if config.shrink_outputs:
         if not n_val:
             raise ValueError("shrink_outputs: needs a validation split (validation_fraction > 0)")
-        pred = predict(actor.eval(), obs[val_idx]).astype(np.float64)
-        y = np.asarray(targets[val_idx], dtype=np.float64)
-        gains = np.clip((pred * y).sum(0) / np.maximum((pred**2).sum(0), 1e-12), 0.0, 1.0)
+        gains = fitted_gains(predict(actor.eval(), obs[val_idx]), targets[val_idx])
         scale_output_rows(actor, gains)
         result.output_gains = [float(g) for g in gains]
     return result
+
+
+def fitted_gains(pred: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Per output (column), the factor in [0, 1] by which ``pred`` fits ``targets`` best in
+    squared error: clip(<pred, target> / <pred, pred>, 0, 1)."""
+    p = np.asarray(pred, np.float64)
+    y = np.asarray(targets, np.float64)
+    return np.clip((p * y).sum(0) / np.maximum((p**2).sum(0), 1e-12), 0.0, 1.0)
 
 
 def output_layer(actor: nn.Module) -> nn.Linear:

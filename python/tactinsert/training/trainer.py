@@ -458,16 +458,17 @@ class Trainer:
             self.calibrate()
         self.save()
 
-    def calibrate(self) -> None:
-        """Episodes of the deterministic actor in the last stage (objects in turn, env seeds of
-        their own; no draw from the trainer's RNG, so a later resume stays exact), then the
-        per-output gains the critic prefers on the attempts where it acted."""
-        c = self.cfg.calibration
+    def calibration_attempts(
+        self, episodes: int, first: int = 0
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Episodes ``first``, ... of the deterministic actor in the last stage (objects in turn,
+        env seeds of their own; no draw from the trainer's RNG, so a later resume stays exact).
+        Returns the critic's state and the actor's action at every attempt where it acted, and
+        the env attempts made (resets' included)."""
         stage = self.cfg.curriculum.stages[-1]
-        t0 = time.perf_counter()
         states, actions = [], []
         attempts = 0
-        for i in range(c.episodes):
+        for i in range(first, first + episodes):
             obj = stage.objects[i % len(stage.objects)]
             seed = episode_seed(self.cfg.seed, _SEED_CALIB, i)
             obs, info = self.env.reset(seed=seed, options={"env": stage.env, "object": obj})
@@ -484,13 +485,19 @@ class Trainer:
                 over = bool(term or trunc or info.get("unstable", False))
             attempts += int(info.get("attempts", 1))
         dim = len(self.scale)
-        search = critic_gains(
-            self.agent.critic,
+        return (
             np.asarray(states, np.float32).reshape(-1, dim),
             np.asarray(actions, np.float32).reshape(-1, dim),
-            c.grid,
-            c.sweeps,
+            attempts,
         )
+
+    def calibrate(self) -> None:
+        """Per-output gains of the actor, chosen by the critic on ``calibration_attempts``."""
+        c = self.cfg.calibration
+        stage = self.cfg.curriculum.stages[-1]
+        t0 = time.perf_counter()
+        states, actions, attempts = self.calibration_attempts(c.episodes)
+        search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
