@@ -48,6 +48,37 @@ class GainSearch:
 
 
 @torch.no_grad()
+def mean_q(critic: TwinCritic, states: np.ndarray, actions: np.ndarray, gains: np.ndarray) -> float:
+    """The critic's mean Q1(state, tanh(gains * atanh(action))) over the attempts."""
+    s, z = _inputs(critic, states, actions)
+    return _mean_q(critic, s, z, np.asarray(gains, np.float64))
+
+
+def _inputs(
+    critic: TwinCritic, states: np.ndarray, actions: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    states = np.asarray(states, np.float32)
+    actions = np.asarray(actions, np.float32)
+    if states.ndim != 2 or actions.ndim != 2 or len(states) != len(actions):
+        raise ValueError(
+            f"states/actions: expected (N, S) and (N, A), got {states.shape} and {actions.shape}"
+        )
+    dev = next(critic.parameters()).device
+    s = torch.as_tensor(states, device=dev)
+    z = torch.atanh(torch.as_tensor(actions, device=dev).clamp(-_TANH_LIMIT, _TANH_LIMIT))
+    return s, z
+
+
+def _mean_q(critic: TwinCritic, s: torch.Tensor, z: torch.Tensor, g: np.ndarray) -> float:
+    was_training = critic.training
+    critic.eval()
+    a = torch.tanh(z * torch.as_tensor(g, dtype=torch.float32, device=z.device))
+    q = float(critic.q1_only(s, a).mean())
+    critic.train(was_training)
+    return q
+
+
+@torch.no_grad()
 def critic_gains(
     critic: TwinCritic,
     states: np.ndarray,
@@ -62,27 +93,16 @@ def critic_gains(
     evenly spaced gains, ``sweeps`` passes; a tie keeps the larger gain (the actor as trained
     wins unless the critic prefers a smaller step). N = 0 gives gains of 1.
     """
-    states = np.asarray(states, np.float32)
-    actions = np.asarray(actions, np.float32)
-    if states.ndim != 2 or actions.ndim != 2 or len(states) != len(actions):
-        raise ValueError(
-            f"states/actions: expected (N, S) and (N, A), got {states.shape} and {actions.shape}"
-        )
+    s, z = _inputs(critic, states, actions)
     if grid < 2 or sweeps < 1:
         raise ValueError(f"grid >= 2 and sweeps >= 1 expected, got {grid} and {sweeps}")
-    dim = actions.shape[1]
-    if len(states) == 0:
+    dim = z.shape[1]
+    if len(z) == 0:
         return GainSearch([1.0] * dim, float("nan"), float("nan"), 0, [])
-    dev = next(critic.parameters()).device
-    s = torch.as_tensor(states, device=dev)
-    z = torch.atanh(torch.as_tensor(actions, device=dev).clamp(-_TANH_LIMIT, _TANH_LIMIT))
     values = np.linspace(0.0, 1.0, grid)
-    was_training = critic.training
-    critic.eval()
 
     def mean_q(g: np.ndarray) -> float:
-        a = torch.tanh(z * torch.as_tensor(g, dtype=torch.float32, device=dev))
-        return float(critic.q1_only(s, a).mean())
+        return _mean_q(critic, s, z, g)
 
     def curve(g: np.ndarray, k: int) -> list[float]:
         out = []
@@ -102,11 +122,10 @@ def critic_gains(
         if np.array_equal(gains, previous):
             break
     curves = [curve(gains, k) for k in range(dim)]
-    critic.train(was_training)
     return GainSearch(
         gains=[float(g) for g in gains],
         q_before=q_before,
         q_after=mean_q(gains),
-        points=len(states),
+        points=len(z),
         curves=curves,
     )

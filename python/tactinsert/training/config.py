@@ -76,14 +76,24 @@ class BootstrapConfig:
 
 @dataclass
 class CalibrationConfig:
-    """After RL: per-output gains of the actor chosen by the critic on fresh attempts
+    """After RL: per-output gains of the actor, measured on fresh attempts
     (``tactinsert.agents.calibration``; the reason is there). The attempts are episodes of the
     deterministic policy in the last curriculum stage, objects in turn; they are not RL data and
-    not counted in ``budget`` (the run's summary reports them)."""
+    not counted in ``budget`` (the run's summary reports them). Both rules are computed and
+    recorded; ``method`` says which one the policy gets: "critic" (the gains the critic values
+    most) or "regression" (those that fit the corrective action -error / ACTION_SCALE best, the
+    rule of the SL fit)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
+    method: str = "critic"
     grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
     sweeps: int = 3  # coordinate-ascent passes over the outputs
+
+    def __post_init__(self) -> None:
+        if self.method not in ("critic", "regression"):
+            raise ValueError(
+                f"calibration.method: expected 'critic' or 'regression', got {self.method!r}"
+            )
 
 
 # -- the curriculum's stop rule, derived from the reward ------------------------------------

@@ -39,10 +39,16 @@ import torch
 
 from tactinsert import atomic_io
 from tactinsert.agents import policy_payload
-from tactinsert.agents.calibration import critic_gains
+from tactinsert.agents.calibration import critic_gains, mean_q
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.sl import error_to_action, fit_regression, predict, scale_output_rows
+from tactinsert.agents.sl import (
+    error_to_action,
+    fit_regression,
+    fitted_gains,
+    predict,
+    scale_output_rows,
+)
 from tactinsert.agents.td3 import TD3
 from tactinsert.training.config import StageConfig, TrainConfig, get_config
 from tactinsert.training.curriculum import Curriculum
@@ -492,26 +498,44 @@ class Trainer:
         )
 
     def calibrate(self) -> None:
-        """Per-output gains of the actor, chosen by the critic on ``calibration_attempts``."""
+        """Per-output gains of the actor on ``calibration_attempts``, by both rules of
+        ``CalibrationConfig``; the policy gets those of its ``method``."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
         states, actions, attempts = self.calibration_attempts(c.episodes)
         search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
+        # states are error / ACTION_SCALE: the corrective action is their negative (clipped)
+        regression = fitted_gains(actions, np.clip(-states, -1.0, 1.0)) if len(states) else None
+        by_method = {
+            "critic": search.gains,
+            "regression": [1.0] * len(self.scale) if regression is None else regression.tolist(),
+        }
+        gains = by_method[c.method]
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
             "episodes": c.episodes,
             "env_attempts": attempts,
-            **search.to_dict(),
+            "method": c.method,
+            "gains": gains,
+            "critic_gains": by_method["critic"],
+            "regression_gains": by_method["regression"],
+            "q_before": search.q_before,  # the critic's mean Q at gains 1 ...
+            "q_after": mean_q(self.agent.critic, states, actions, gains)
+            if len(states)
+            else math.nan,
+            "points": search.points,
+            "curves": search.curves,  # ... and along each output's gain (critic_gains)
             "seconds": time.perf_counter() - t0,
         }
         atomic_io.write_json(self.out / "calibration.json", self.calibration)
         if self.progress:
-            g = ", ".join(f"{v:.2f}" for v in search.gains)
+            g = ", ".join(f"{v:.2f}" for v in gains)
             print(
-                f"calibration: gains ({g}) from {search.points} attempts of {c.episodes} "
-                f"episodes; critic's mean Q {search.q_before:.2f} -> {search.q_after:.2f}",
+                f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
+                f"{c.episodes} episodes; critic's mean Q {search.q_before:.2f} -> "
+                f"{self.calibration['q_after']:.2f}",
                 flush=True,
             )
 
