@@ -322,10 +322,9 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     cal = json.loads((run / "calibration.json").read_text())
     assert cal == json.loads(json.dumps(ck["calibration"]))
     assert cal["episodes"] == 4 and cal["env"] == "hole" and cal["points"] > 0
-    assert cal["method"] == "critic" and cal["gains"] == cal["critic_gains"]
+    assert cal["method"] == "regression" and cal["gains"] == cal["regression_gains"]
     for rule in ("critic_gains", "regression_gains"):
         assert len(cal[rule]) == 3 and all(0.0 <= g <= 1.0 for g in cal[rule])
-    assert cal["q_after"] >= cal["q_before"]  # gains of 1 are among those tried
     assert json.loads((run / "summary.json").read_text())["calibration"]["gains"] == cal["gains"]
     trained, policy = ck["agent"]["actor"], torch.load(run / "policy.pt", weights_only=True)
     assert policy["meta"]["calibration_gains"] == cal["gains"]
@@ -344,26 +343,41 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     assert load_checkpoint(again / "checkpoint.pt")["calibration"]["gains"] == cal["gains"]
 
 
-def test_calibration_by_regression_fits_the_corrective_action(tmp_path) -> None:
+def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
+    from tactinsert import cli
     from tactinsert.agents.sl import fitted_gains
 
     cfg = tiny("rl_no_curriculum", budget=30)
-    cfg = dataclasses.replace(
-        cfg, calibration=dataclasses.replace(cfg.calibration, method="regression")
-    )
     run = train(cfg, tmp_path / "run", progress=False)
     cal = load_checkpoint(run / "checkpoint.pt")["calibration"]
-    assert cal["method"] == "regression" and cal["gains"] == cal["regression_gains"]
-    # the same attempts again (the trainer's episodes are reproducible): the same gains
+    # the same attempts again (the trainer's episodes are reproducible): the gains that fit
+    # the corrective action -state (the critic's state is error / ACTION_SCALE)
     trainer = Trainer(cfg, tmp_path / "again", progress=False)
     trainer.load(load_checkpoint(run / "checkpoint.pt"))
     states, actions, _ = trainer.calibration_attempts(cfg.calibration.episodes)
     trainer.close()
     assert len(states) == cal["points"]
-    expected = fitted_gains(actions, np.clip(-states, -1.0, 1.0))
-    np.testing.assert_allclose(cal["gains"], expected)
+    np.testing.assert_allclose(cal["gains"], fitted_gains(actions, np.clip(-states, -1.0, 1.0)))
+    # the same run calibrated again by the critic, from the command line; no training
+    before = load_checkpoint(run / "checkpoint.pt")
+    assert cli.main(["calibrate", str(run), "--method", "critic", "--episodes", "3"]) == 0
+    ck = load_checkpoint(run / "checkpoint.pt")
+    new = ck["calibration"]
+    assert new["method"] == "critic" and new["episodes"] == 3
+    assert new["gains"] == new["critic_gains"] and new["q_after"] >= new["q_before"]
+    assert ck["config"]["calibration"]["method"] == "critic"
+    assert json.loads((run / "calibration.json").read_text())["gains"] == new["gains"]
+    policy = torch.load(run / "policy.pt", weights_only=True)
+    assert policy["meta"]["calibration_gains"] == new["gains"]
+    assert ck["counters"] == before["counters"]
+    trained, was = _params(ck), _params(before)
+    assert all(torch.equal(trained[k], was[k]) for k in was)
     with pytest.raises(ValueError, match="calibration.method"):
         C.CalibrationConfig(method="oracle")
+    with pytest.raises(ValueError, match="only RL runs"):
+        from tactinsert.training import recalibrate
+
+        recalibrate(train(tiny("sl"), tmp_path / "sl", progress=False))
 
 
 def test_calibration_off_leaves_the_trained_actor(tmp_path) -> None:

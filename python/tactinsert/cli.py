@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tactinsert.commands.scene",
     "tactinsert.commands.probe",
     "tactinsert.commands.train",
+    "tactinsert.commands.calibrate",
     "tactinsert.commands.evaluate",
     "tactinsert.commands.reproduce",
     "tactinsert.commands.bench",

@@ -1,18 +1,20 @@
-"""Output gains of a trained actor, chosen by its critic on attempts the actor never trained on.
+"""Output gains of a trained actor, measured on attempts the actor never trained on.
 
 TD3's actor is pushed along dQ/da of each replayed sample. The asymmetric critic sees the true
 error, so on an axis that the observation cannot predict (the yaw, from one attempt: probe
 R^2 ~ 0) that gradient points to each sample's own yaw, and the big actor learns to reproduce
 it from whatever in the frames tells the samples apart: an action that moves the robot by a
 few degrees at random on new attempts (docs/results.md, session 4: the trained RL*'s yaw
-actions spread 2.6 deg, its bootstrap's 0.12). The same over-fitting, milder, affects x.
+actions spread 2.6 deg, its bootstrap's 0.12). The same over-fitting, milder, makes its x steps
+too large for what one attempt tells about x.
 
-The remedy is the one ``agents.sl`` uses for the regression, with the critic as the judge: on
-fresh attempts of the deterministic policy, scale each output's pre-tanh activation by the gain
-g_k in [0, 1] that maximises the critic's mean value Q1(s, tanh(g * z)) (coordinate ascent on a
-grid). An output that helps keeps g ~ 1; one that moves at random is pulled toward "do not
-move". The gains multiply the output layer's rows (``scale_output_rows``), so the calibrated
-policy is the same network.
+The remedy is the one ``agents.sl`` uses for the regression: on fresh attempts of the
+deterministic policy, scale each output's pre-tanh activation by a gain g_k in [0, 1], either
+the one that fits the corrective action best (``agents.sl.fitted_gains``) or, with the critic
+as the judge, the one that maximises its mean value Q1(s, tanh(g * z)) (``critic_gains``,
+coordinate ascent on a grid). An output that helps keeps a large gain; one that moves at
+random is pulled toward "do not move". The gains multiply the output layer's rows
+(``scale_output_rows``), so the calibrated policy is the same network.
 """
 
 from __future__ import annotations

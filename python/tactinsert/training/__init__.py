@@ -3,6 +3,14 @@
 from __future__ import annotations
 
 from tactinsert.training.config import TrainConfig, config_names, get_config
-from tactinsert.training.trainer import read_config, read_metrics, train
+from tactinsert.training.trainer import read_config, read_metrics, recalibrate, train
 
-__all__ = ["TrainConfig", "config_names", "get_config", "read_config", "read_metrics", "train"]
+__all__ = [
+    "TrainConfig",
+    "config_names",
+    "get_config",
+    "read_config",
+    "read_metrics",
+    "recalibrate",
+    "train",
+]

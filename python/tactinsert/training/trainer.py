@@ -739,9 +739,7 @@ def train(
         cfg = dataclasses.replace(cfg, budget=int(budget))
     out.mkdir(parents=True, exist_ok=True)
     threads_before = torch.get_num_threads()
-    capacity = 0
-    if ck is not None and ck["replay"]["size"] == ck["replay"]["capacity"]:
-        capacity = int(ck["replay"]["capacity"])  # a wrapped ring keeps its size on resume
+    capacity = 0 if ck is None else _replay_capacity(ck)
     trainer = Trainer(cfg, out, progress=progress, replay_capacity=capacity)
     if ck is not None:
         trainer.load(ck)
@@ -764,6 +762,54 @@ def train(
         torch.set_num_threads(threads_before)
     atomic_io.write_json(out / "summary.json", summary(trainer))
     return out
+
+
+def _replay_capacity(ck: dict[str, Any]) -> int:
+    """The replay capacity a resumed trainer needs: a wrapped ring keeps its size (0: the
+    config's)."""
+    r = ck["replay"]
+    return int(r["capacity"]) if r["size"] == r["capacity"] else 0
+
+
+def recalibrate(
+    run: str | Path,
+    method: str | None = None,
+    episodes: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Calibrate a finished RL run again, by ``method`` and/or on ``episodes`` episodes (default:
+    its config's), and rewrite its policy.pt, checkpoint, calibration.json, config.json and
+    summary.json. The actor as trained is untouched; returns the new calibration."""
+    run = Path(run)
+    path = run / "checkpoint.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"recalibrate: no checkpoint at {path}")
+    ck = load_checkpoint(path)
+    cfg = TrainConfig.from_dict(ck["config"])
+    if cfg.algo != "td3":
+        raise ValueError(f"recalibrate: {run} is an {cfg.algo!r} run; only RL runs have a critic")
+    over = {k: v for k, v in (("method", method), ("episodes", episodes)) if v is not None}
+    cal = dataclasses.replace(cfg.calibration, **over)  # validates the method
+    if cal.episodes < 1:
+        raise ValueError(f"recalibrate: expected episodes >= 1, got {cal.episodes}")
+    cfg = dataclasses.replace(cfg, calibration=cal)
+    threads_before = torch.get_num_threads()
+    trainer = Trainer(cfg, run, progress=progress, replay_capacity=_replay_capacity(ck))
+    try:
+        trainer.load(ck)
+        if not trainer.finished:
+            raise ValueError(
+                f"recalibrate: {run} has not finished training "
+                "(tactinsert train --resume finishes and calibrates it)"
+            )
+        trainer.calibrate()
+        trainer.save()
+    finally:
+        trainer.close()
+        torch.set_num_threads(threads_before)
+    atomic_io.write_json(run / "config.json", cfg.to_dict())
+    atomic_io.write_json(run / "summary.json", summary(trainer))
+    return trainer.calibration or {}
 
 
 def summary(trainer: Trainer) -> dict[str, Any]:

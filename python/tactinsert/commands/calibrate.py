@@ -1,0 +1,35 @@
+"""``tactinsert calibrate``: measure a trained RL run's output gains again."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="re-measure a trained RL run's output gains (policy.pt is rewritten)",
+        description="Run fresh episodes of a finished RL run's deterministic actor in its last "
+        "curriculum stage and scale each output by the gain measured on them: 'regression' fits "
+        "the corrective action, 'critic' maximises the critic's value. Training does this at "
+        "its end; this command redoes it with another method or number of episodes, or "
+        "calibrates a run trained before calibration existed. The actor as trained is kept in "
+        "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
+    )
+    p.add_argument("run", type=Path, metavar="RUN", help="run folder of a finished RL run")
+    p.add_argument("--method", choices=("regression", "critic"), default=None)
+    p.add_argument("--episodes", type=int, default=None, help="episodes (default: config's, 80)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tactinsert.training import recalibrate
+
+    cal = recalibrate(args.run, method=args.method, episodes=args.episodes)
+    gains = ", ".join(f"{g:.2f}" for g in cal["gains"])
+    print(
+        f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
+        f"{cal['episodes']} episodes in the {cal['env']}; policy.pt rewritten"
+    )
+    return 0
