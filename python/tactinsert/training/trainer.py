@@ -8,7 +8,7 @@ at a boundary is a function of the counters and ``--resume`` continues exactly: 
 episodes, stop, resume, M more gives bit-for-bit the parameters and losses of N + M straight.
 
 When RL ends, the actor's outputs are calibrated (``tactinsert.agents.calibration``): episodes
-of the deterministic policy in the last stage, then per-output gains chosen by the critic.
+of the deterministic policy in the last stage, then per-output gains measured on them.
 ``policy.pt`` is the calibrated actor; the checkpoint keeps the actor as trained and the gains
 (``calibration.json``), so that a resume with a larger budget trains on and calibrates again.
 
@@ -505,13 +505,11 @@ class Trainer:
         t0 = time.perf_counter()
         states, actions, attempts = self.calibration_attempts(c.episodes)
         search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
-        # states are error / ACTION_SCALE: the corrective action is their negative (clipped)
-        regression = fitted_gains(actions, np.clip(-states, -1.0, 1.0)) if len(states) else None
-        by_method = {
-            "critic": search.gains,
-            "regression": [1.0] * len(self.scale) if regression is None else regression.tolist(),
-        }
-        gains = by_method[c.method]
+        regression = [1.0] * len(self.scale)  # no attempt (every episode inserted at once)
+        if len(states):
+            # states are error / ACTION_SCALE: the corrective action is their negative, clipped
+            regression = fitted_gains(actions, np.clip(-states, -1.0, 1.0)).tolist()
+        gains = regression if c.method == "regression" else search.gains
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
@@ -519,12 +517,10 @@ class Trainer:
             "env_attempts": attempts,
             "method": c.method,
             "gains": gains,
-            "critic_gains": by_method["critic"],
-            "regression_gains": by_method["regression"],
+            "critic_gains": search.gains,
+            "regression_gains": regression,
             "q_before": search.q_before,  # the critic's mean Q at gains 1 ...
-            "q_after": mean_q(self.agent.critic, states, actions, gains)
-            if len(states)
-            else math.nan,
+            "q_after": mean_q(self.agent.critic, states, actions, gains),  # nan without attempts
             "points": search.points,
             "curves": search.curves,  # ... and along each output's gain (critic_gains)
             "seconds": time.perf_counter() - t0,
