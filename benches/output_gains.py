@@ -29,7 +29,7 @@ import numpy as np
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("run", type=Path, help="an RL run folder (its checkpoint.pt)")
+    ap.add_argument("run", type=Path, help="a run folder (its checkpoint.pt); SL: no critic")
     ap.add_argument("--episodes", type=int, default=80)
     ap.add_argument("--first", type=int, default=1000, help="index of the first episode drawn")
     ap.add_argument("--out", type=Path, required=True)
@@ -43,8 +43,7 @@ def main() -> None:
 
     ck = load_checkpoint(args.run / "checkpoint.pt")
     cfg = TrainConfig.from_dict(ck["config"])
-    if cfg.algo != "td3":
-        raise SystemExit(f"{args.run}: an RL (td3) run is needed, got algo {cfg.algo!r}")
+    rl = cfg.algo == "td3"  # an SL run has no trained critic: regression gains only
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, tensorboard=False))
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, Path(tmp), progress=False)
@@ -55,7 +54,7 @@ def main() -> None:
     targets = np.stack([error_to_action(s * trainer.scale, trainer.scale) for s in states])
     variants = {
         "trained": np.ones(3),
-        "critic": np.asarray(search.gains),
+        **({"critic": np.asarray(search.gains)} if rl else {}),
         "regression": fitted_gains(actions, targets),
         "no_yaw": np.array([1.0, 1.0, 0.0]),
     }
@@ -72,8 +71,8 @@ def main() -> None:
         print(f"{name:10s} gains {np.round(gains, 3).tolist()}")
     print(
         f"{len(states)} attempts in {args.episodes} episodes ({attempts} env attempts); "
-        f"corr(action, corrective action) x/y/theta {np.round(corr, 2).tolist()}; "
-        f"critic's mean Q {search.q_before:.3f} -> {search.q_after:.3f}"
+        f"corr(action, corrective action) x/y/theta {np.round(corr, 2).tolist()}"
+        + (f"; critic's mean Q {search.q_before:.3f} -> {search.q_after:.3f}" if rl else "")
     )
     print(
         json.dumps(
@@ -84,8 +83,8 @@ def main() -> None:
                 "points": len(states),
                 "gains": {k: [float(g) for g in v] for k, v in variants.items()},
                 "corr": corr,
-                "q_before": search.q_before,
-                "q_after": search.q_after,
+                "q_before": search.q_before if rl else None,
+                "q_after": search.q_after if rl else None,
             }
         )
     )
