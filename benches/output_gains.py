@@ -48,7 +48,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, Path(tmp), progress=False)
         trainer.load(ck)
-        states, actions, attempts = trainer.calibration_attempts(args.episodes, args.first)
+        r = trainer.calibration_attempts(args.episodes, args.first)
+        states, actions, attempts = r.states, r.actions, r.attempts
         trainer.close()
     search = critic_gains(trainer.agent.critic, states, actions, cfg.calibration.grid)
     targets = np.stack([error_to_action(s * trainer.scale, trainer.scale) for s in states])

@@ -322,7 +322,7 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     cal = json.loads((run / "calibration.json").read_text())
     assert cal == json.loads(json.dumps(ck["calibration"]))
     assert cal["episodes"] == 4 and cal["env"] == "hole" and cal["points"] > 0
-    assert cal["method"] == "regression" and cal["gains"] == cal["regression_gains"]
+    assert cal["method"] == "regression" and cal["proposed_gains"] == cal["regression_gains"]
     for rule in ("critic_gains", "regression_gains"):
         assert len(cal[rule]) == 3 and all(0.0 <= g <= 1.0 for g in cal[rule])
     assert json.loads((run / "summary.json").read_text())["calibration"]["gains"] == cal["gains"]
@@ -354,17 +354,27 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     # the corrective action -state (the critic's state is error / ACTION_SCALE)
     trainer = Trainer(cfg, tmp_path / "again", progress=False)
     trainer.load(load_checkpoint(run / "checkpoint.pt"))
-    states, actions, _ = trainer.calibration_attempts(cfg.calibration.episodes)
+    r = trainer.calibration_attempts(cfg.calibration.episodes)
+    states, actions = r.states, r.actions
+    expected = fitted_gains(actions, np.clip(-states, -1.0, 1.0))
+    proposed = trainer.calibration_attempts(cfg.calibration.episodes, gains=expected)
     trainer.close()
     assert len(states) == cal["points"]
-    np.testing.assert_allclose(cal["gains"], fitted_gains(actions, np.clip(-states, -1.0, 1.0)))
+    np.testing.assert_allclose(cal["regression_gains"], expected)
+    assert cal["proposed_gains"] == cal["regression_gains"]
+    # adopted exactly when the same episodes, run with them, return more on average
+    v = cal["validation"]
+    assert cal["adopted"] == (v["return_proposed"] > v["return_trained"])
+    assert cal["gains"] == (cal["proposed_gains"] if cal["adopted"] else [1.0, 1.0, 1.0])
+    assert v["return_trained"] == pytest.approx(float(r.returns.mean()))
+    assert v["return_proposed"] == pytest.approx(float(proposed.returns.mean()))
     # the same run calibrated again by the critic, from the command line; no training
     before = load_checkpoint(run / "checkpoint.pt")
     assert cli.main(["calibrate", str(run), "--method", "critic", "--episodes", "3"]) == 0
     ck = load_checkpoint(run / "checkpoint.pt")
     new = ck["calibration"]
     assert new["method"] == "critic" and new["episodes"] == 3
-    assert new["gains"] == new["critic_gains"] and new["q_after"] >= new["q_before"]
+    assert new["proposed_gains"] == new["critic_gains"]
     assert ck["config"]["calibration"]["method"] == "critic"
     assert json.loads((run / "calibration.json").read_text())["gains"] == new["gains"]
     policy = torch.load(run / "policy.pt", weights_only=True)

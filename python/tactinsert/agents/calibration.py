@@ -14,7 +14,8 @@ the one that fits the corrective action best (``agents.sl.fitted_gains``) or, wi
 as the judge, the one that maximises its mean value Q1(s, tanh(g * z)) (``critic_gains``,
 coordinate ascent on a grid). An output that helps keeps a large gain; one that moves at
 random is pulled toward "do not move". The gains multiply the output layer's rows
-(``scale_output_rows``), so the calibrated policy is the same network.
+(``scale_output_rows``), so the calibrated policy is the same network. The trainer adopts them
+only if the same episodes, run again with them, return more (``Trainer.calibrate``).
 """
 
 from __future__ import annotations

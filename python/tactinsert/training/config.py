@@ -80,12 +80,15 @@ class CalibrationConfig:
     (``tactinsert.agents.calibration``; the reason is there). The attempts are episodes of the
     deterministic policy in the last curriculum stage, objects in turn; they are not RL data and
     not counted in ``budget`` (the run's summary reports them). Both rules are computed and
-    recorded; ``method`` says which one the policy gets: "regression" (the gains that fit the
+    recorded; ``method`` says which one is proposed: "regression" (the gains that fit the
     corrective action -error / ACTION_SCALE best, the rule of the SL fit) or "critic" (those the
-    critic values most). Regression is the default: on session 4's RL*, two draws of episodes
-    gave it the same gains within 0.03 and the same success (86.2 / 86.3 % on the training
-    objects), the critic's varied by up to 0.35 per output (85.5 / 83.9 %; docs/results.md,
-    session 5)."""
+    critic values most). The same episodes are then run with the proposed gains, which are
+    adopted only if their mean return is higher (else the policy is the actor as trained).
+    Regression is the default: on session 4's RL*, two draws of episodes gave it the same gains
+    within 0.06 and the same success (86.2 / 86.3 % on the training objects), the critic's
+    varied by up to 0.35 per output (85.5 / 83.9 %); the check is there because a one-step fit
+    can stop a policy whose steps help over several (the demo's quick RL*: gains 0, 0, 0;
+    docs/results.md, session 5)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
     method: str = "regression"

@@ -169,6 +169,18 @@ class Collected:
     groups: list[int] = dataclasses.field(default_factory=list)  # the episode of each observation
 
 
+@dataclasses.dataclass
+class Rollouts:
+    """Episodes of a deterministic actor: the critic's state and the action at every attempt
+    where it acted, the env attempts made (resets' included), each episode's return and end."""
+
+    states: np.ndarray  # (N, 3)
+    actions: np.ndarray  # (N, 3)
+    attempts: int
+    returns: np.ndarray  # (episodes,)
+    successes: np.ndarray  # (episodes,) bool
+
+
 class Trainer:
     """Owns the env, the agent, the replay, the curriculum and the run folder of one run."""
 
@@ -465,14 +477,17 @@ class Trainer:
         self.save()
 
     def calibration_attempts(
-        self, episodes: int, first: int = 0
-    ) -> tuple[np.ndarray, np.ndarray, int]:
-        """Episodes ``first``, ... of the deterministic actor in the last stage (objects in turn,
-        env seeds of their own; no draw from the trainer's RNG, so a later resume stays exact).
-        Returns the critic's state and the actor's action at every attempt where it acted, and
-        the env attempts made (resets' included)."""
+        self, episodes: int, first: int = 0, gains: np.ndarray | None = None
+    ) -> Rollouts:
+        """Episodes ``first``, ... of the deterministic actor (scaled by ``gains`` if given) in
+        the last stage: objects in turn, env seeds of their own (the same episodes for any
+        gains), no draw from the trainer's RNG, so a later resume stays exact."""
         stage = self.cfg.curriculum.stages[-1]
-        states, actions = [], []
+        actor = self.agent.actor
+        if gains is not None:
+            actor = copy.deepcopy(actor)
+            scale_output_rows(actor, np.asarray(gains))
+        states, actions, returns, successes = [], [], [], []
         attempts = 0
         for i in range(first, first + episodes):
             obj = stage.objects[i % len(stage.objects)]
@@ -483,42 +498,68 @@ class Trainer:
                 or info.get("success", False)
                 or info.get("unstable", False)
             )
+            ret = 0.0
             while not over:
-                a = self.agent.act(obs)
+                with torch.no_grad():
+                    x = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
+                    a = actor(x).squeeze(0).cpu().numpy().astype(np.float32)
                 states.append(self.state_of(info))
                 actions.append(a)
-                obs, _, term, trunc, info = self.env.step(a)
+                obs, r, term, trunc, info = self.env.step(a)
+                ret += float(r)
                 over = bool(term or trunc or info.get("unstable", False))
             attempts += int(info.get("attempts", 1))
+            returns.append(ret)
+            successes.append(bool(info.get("success", False)))
         dim = len(self.scale)
-        return (
-            np.asarray(states, np.float32).reshape(-1, dim),
-            np.asarray(actions, np.float32).reshape(-1, dim),
-            attempts,
+        return Rollouts(
+            states=np.asarray(states, np.float32).reshape(-1, dim),
+            actions=np.asarray(actions, np.float32).reshape(-1, dim),
+            attempts=attempts,
+            returns=np.asarray(returns),
+            successes=np.asarray(successes),
         )
 
     def calibrate(self) -> None:
         """Per-output gains of the actor on ``calibration_attempts``, by both rules of
-        ``CalibrationConfig``; the policy gets those of its ``method``."""
+        ``CalibrationConfig``; the gains of its ``method`` are proposed, the same episodes run
+        again with them, and they are adopted only if their mean return is higher (a gain that
+        fits one step can still stop a policy whose steps help over several: the demo's quick
+        RL* got gains of 0 for x, y and theta)."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
-        states, actions, attempts = self.calibration_attempts(c.episodes)
+        trained = self.calibration_attempts(c.episodes)
+        states, actions = trained.states, trained.actions
         search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
         regression = [1.0] * len(self.scale)  # no attempt (every episode inserted at once)
         if len(states):
             # states are error / ACTION_SCALE: the corrective action is their negative, clipped
             regression = fitted_gains(actions, np.clip(-states, -1.0, 1.0)).tolist()
-        gains = regression if c.method == "regression" else search.gains
+        proposed = regression if c.method == "regression" else search.gains
+        ones = [1.0] * len(self.scale)
+        check = trained
+        if proposed != ones:
+            check = self.calibration_attempts(c.episodes, gains=np.asarray(proposed))
+        adopted = bool(check.returns.mean() > trained.returns.mean())
+        gains = proposed if adopted else ones
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
             "episodes": c.episodes,
-            "env_attempts": attempts,
+            "env_attempts": trained.attempts + (check.attempts if check is not trained else 0),
             "method": c.method,
             "gains": gains,
+            "proposed_gains": proposed,
+            "adopted": adopted,
             "critic_gains": search.gains,
             "regression_gains": regression,
+            "validation": {  # the same episodes with the actor as trained / the proposed gains
+                "return_trained": float(trained.returns.mean()),
+                "return_proposed": float(check.returns.mean()),
+                "success_trained": float(trained.successes.mean()),
+                "success_proposed": float(check.successes.mean()),
+            },
             "q_before": search.q_before,  # the critic's mean Q at gains 1 ...
             "q_after": mean_q(self.agent.critic, states, actions, gains),  # nan without attempts
             "points": search.points,
@@ -527,11 +568,12 @@ class Trainer:
         }
         atomic_io.write_json(self.out / "calibration.json", self.calibration)
         if self.progress:
-            g = ", ".join(f"{v:.2f}" for v in gains)
+            v = self.calibration["validation"]
+            g = ", ".join(f"{x:.2f}" for x in proposed)
             print(
                 f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
-                f"{c.episodes} episodes; critic's mean Q {search.q_before:.2f} -> "
-                f"{self.calibration['q_after']:.2f}",
+                f"{c.episodes} episodes; mean return {v['return_trained']:.2f} as trained, "
+                f"{v['return_proposed']:.2f} with them: {'adopted' if adopted else 'not adopted'}",
                 flush=True,
             )
 
