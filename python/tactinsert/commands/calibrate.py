@@ -12,7 +12,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="re-measure a trained RL run's output gains (policy.pt is rewritten)",
         description="Run fresh episodes of a finished RL run's deterministic actor in its last "
         "curriculum stage and scale each output by the gain measured on them: 'regression' fits "
-        "the corrective action, 'critic' maximises the critic's value. Training does this at "
+        "the corrective action, 'critic' maximises the critic's value; the gains are adopted "
+        "only if the same episodes, run with them, return more. Training does this at "
         "its end; this command redoes it with another method or number of episodes, or "
         "calibrates a run trained before calibration existed. The actor as trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
@@ -27,9 +28,12 @@ def run(args: argparse.Namespace) -> int:
     from tactinsert.training import recalibrate
 
     cal = recalibrate(args.run, method=args.method, episodes=args.episodes)
-    gains = ", ".join(f"{g:.2f}" for g in cal["gains"])
+    gains = ", ".join(f"{g:.2f}" for g in cal["proposed_gains"])
+    v = cal["validation"]
+    verdict = "adopted" if cal["adopted"] else "not adopted: the policy is the actor as trained"
     print(
         f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
-        f"{cal['episodes']} episodes in the {cal['env']}; policy.pt rewritten"
+        f"{cal['episodes']} episodes in the {cal['env']}; mean return {v['return_trained']:.2f} "
+        f"as trained, {v['return_proposed']:.2f} with them: {verdict}; policy.pt rewritten"
     )
     return 0
