@@ -5,8 +5,8 @@ On fresh episodes of the run's deterministic actor in its last curriculum stage 
 which starts at 0), this computes per-output gains
 - ``critic``: those the critic prefers (``tactinsert.agents.calibration.critic_gains``), and
 - ``regression``: those that fit the corrective action -error / ACTION_SCALE best in squared error
-  (``tactinsert.agents.sl.fitted_gains``, the SL fit's rule; what the trainer applies by default
-  since session 5),
+  (``tactinsert.agents.sl.fitted_gains``, the SL fit's rule; what the trainer proposes by
+  default since session 5, adopted only if the same episodes return more with it),
 and writes ``trained.pt`` (the actor as trained, no gains), ``critic.pt``, ``regression.pt`` and
 ``no_yaw.pt`` (gains 1, 1, 0) into ``--out``. Evaluate each with
 ``tactinsert evaluate OUT/critic.pt --objects training --workers 2``.
