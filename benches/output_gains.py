@@ -18,7 +18,6 @@ Run: ``.venv/bin/python benches/output_gains.py runs/reproduce_s4/runs/rl_star -
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import tempfile
@@ -37,7 +36,7 @@ def main() -> None:
     import torch
 
     from tactinsert.agents.calibration import critic_gains
-    from tactinsert.agents.sl import error_to_action, fitted_gains, scale_output_rows
+    from tactinsert.agents.sl import fitted_gains
     from tactinsert.training.config import TrainConfig
     from tactinsert.training.trainer import Trainer, load_checkpoint
 
@@ -52,7 +51,7 @@ def main() -> None:
         states, actions, attempts = r.states, r.actions, r.attempts
         trainer.close()
     search = critic_gains(trainer.agent.critic, states, actions, cfg.calibration.grid)
-    targets = np.stack([error_to_action(s * trainer.scale, trainer.scale) for s in states])
+    targets = trainer._targets(states * trainer.scale)  # the corrective actions
     variants = {
         "trained": np.ones(3),
         **({"critic": np.asarray(search.gains)} if rl else {}),
@@ -61,14 +60,9 @@ def main() -> None:
     }
     corr = [float(np.corrcoef(actions[:, k], targets[:, k])[0, 1]) for k in range(3)]
     args.out.mkdir(parents=True, exist_ok=True)
-    trainer.calibration = None  # the policy as trained; each variant scales a copy
-    base = trainer.policy()
     for name, gains in variants.items():
-        actor = copy.deepcopy(trainer.agent.actor)
-        scale_output_rows(actor, gains)
-        payload = dict(base, actor={k: v.detach().clone() for k, v in actor.state_dict().items()})
-        payload["meta"] = dict(base["meta"], calibration_gains=[float(g) for g in gains])
-        torch.save(payload, args.out / f"{name}.pt")
+        trainer.calibration = {"gains": [float(g) for g in gains]}  # what policy() applies
+        torch.save(trainer.policy(), args.out / f"{name}.pt")
         print(f"{name:10s} gains {np.round(gains, 3).tolist()}")
     print(
         f"{len(states)} attempts in {args.episodes} episodes ({attempts} env attempts); "

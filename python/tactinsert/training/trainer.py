@@ -533,9 +533,8 @@ class Trainer:
         states, actions = trained.states, trained.actions
         search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
         regression = [1.0] * len(self.scale)  # no attempt (every episode inserted at once)
-        if len(states):
-            # states are error / ACTION_SCALE: the corrective action is their negative, clipped
-            regression = fitted_gains(actions, np.clip(-states, -1.0, 1.0)).tolist()
+        if len(states):  # states are error / ACTION_SCALE
+            regression = fitted_gains(actions, self._targets(states * self.scale)).tolist()
         proposed = regression if c.method == "regression" else search.gains
         ones = [1.0] * len(self.scale)
         check = trained
