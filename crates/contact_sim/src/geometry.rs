@@ -214,6 +214,22 @@ pub struct PatchStats {
     pub normal_force: f64,
 }
 
+/// An edge of a clipped triangle in cell coordinates, lower end first: the rows it spans
+/// (with a tolerance) and its crossing `u0 + du (v - v0) / dv` of row v.
+#[derive(Clone, Copy, Debug, Default)]
+struct Edge {
+    v_min: f64,
+    v_max: f64,
+    u0: f64,
+    v0: f64,
+    du: f64,
+    dv: f64,
+    /// Horizontal (dv ~ 0): the edge covers `u_min..=u_max` on its row.
+    flat: bool,
+    u_min: f64,
+    u_max: f64,
+}
+
 /// Writes the indentation depth (m, >= 0) of `model` at `pose` into `depth` (nx * ny, row-major;
 /// it must be zero on entry) and `surf_z` (the object's surface z where depth > 0). Returns the
 /// bounding box of the cells written, None without contact.
@@ -277,23 +293,39 @@ pub fn rasterize_depth(
             continue;
         }
         let j_end = j_end_f as usize;
+        // The polygon's edges, each from its lower to its upper end, with the terms of its
+        // row crossing (computed once instead of on every row; the same arithmetic).
+        let mut edges = [Edge::default(); 8];
+        for e in 0..k {
+            let (s, t) = (poly[e], poly[if e + 1 == k { 0 } else { e + 1 }]);
+            let (lo, hi) = if s[1] <= t[1] { (s, t) } else { (t, s) };
+            edges[e] = Edge {
+                v_min: lo[1] - 1e-9,
+                v_max: hi[1] + 1e-9,
+                u0: lo[0],
+                v0: lo[1],
+                du: hi[0] - lo[0],
+                dv: hi[1] - lo[1],
+                flat: (hi[1] - lo[1]).abs() < 1e-12,
+                u_min: lo[0].min(hi[0]),
+                u_max: lo[0].max(hi[0]),
+            };
+        }
+        let edges = &edges[..k];
         for j in j_start..=j_end {
             let v = j as f64;
             // Span of the convex polygon on this row.
             let (mut ul, mut ur) = (f64::INFINITY, f64::NEG_INFINITY);
-            for e in 0..k {
-                let (s, t) = (poly[e], poly[(e + 1) % k]);
-                let (lo, hi) = if s[1] <= t[1] { (s, t) } else { (t, s) };
-                if v < lo[1] - 1e-9 || v > hi[1] + 1e-9 {
+            for e in edges {
+                if v < e.v_min || v > e.v_max {
                     continue;
                 }
-                let u = if (hi[1] - lo[1]).abs() < 1e-12 {
-                    ul = ul.min(lo[0].min(hi[0]));
-                    ur = ur.max(lo[0].max(hi[0]));
+                if e.flat {
+                    ul = ul.min(e.u_min);
+                    ur = ur.max(e.u_max);
                     continue;
-                } else {
-                    lo[0] + (hi[0] - lo[0]) * (v - lo[1]) / (hi[1] - lo[1])
-                };
+                }
+                let u = e.u0 + e.du * (v - e.v0) / e.dv;
                 ul = ul.min(u);
                 ur = ur.max(u);
             }

@@ -450,9 +450,10 @@ fn wave_v(t: f64) -> f64 {
 }
 
 impl ObjectSpec {
-    /// The texture term of one row of depth cells, written to `out`: for cell n with depth
-    /// `depth[n] > 0`, `texture_height(p) * gain * min(depth / fade, 1)` at the object-frame
-    /// point `p = (p0 + dx * n) + dz * surf[n]`, else 0. Bit-identical to calling
+    /// The texture term of cells `first..first + out.len()` of a row of depth cells, written
+    /// to `out` (`depth`, `surf` and `out` hold those cells): for cell n with depth
+    /// `depth[n - first] > 0`, `texture_height(p) * gain * min(depth / fade, 1)` at the
+    /// object-frame point `p = (p0 + dx * n) + dz * surf[n - first]`, else 0. Bit-identical to calling
     /// [`Self::texture_height`] per cell: a branch-free pass that vectorises computes every
     /// floating-point term, a scalar pass only the hashes (reused along the row).
     /// Coordinates beyond 2^51 texture periods (about 10^12 m) are outside its exact range.
@@ -463,6 +464,7 @@ impl ObjectSpec {
         p0: [f64; 3],
         dx: [f64; 3],
         dz: [f64; 3],
+        first: usize,
         depth: &[f32],
         surf: &[f32],
         gain: f64,
@@ -487,15 +489,17 @@ impl ObjectSpec {
             p0: [f64; 3],
             dx: [f64; 3],
             dz: [f64; 3],
+            first: usize,
             surf: &[f32],
             buf: &mut TextureRow,
             body: impl Fn(f64, f64, f64) -> (f64, f64, f64),
         ) {
             let n = surf.len();
             let (a, b, c) = (&mut buf.a[..n], &mut buf.b[..n], &mut buf.c[..n]);
+            let first = first as i32;
             for k in 0..n {
                 // Through i32: converting usize to f64 does not vectorise on x86-64.
-                let (kf, sz) = (k as i32 as f64, surf[k] as f64);
+                let (kf, sz) = ((first + k as i32) as f64, surf[k] as f64);
                 let x = (p0[0] + dx[0] * kf + dz[0] * sz) * 1e3;
                 let y = (p0[1] + dx[1] * kf + dz[1] * sz) * 1e3;
                 let z = (p0[2] + dx[2] * kf + dz[2] * sz) * 1e3;
@@ -503,18 +507,18 @@ impl ObjectSpec {
             }
         }
         match self.texture {
-            Texture::Knurl => run(p0, dx, dz, surf, buf, |x, y, z| {
+            Texture::Knurl => run(p0, dx, dz, first, surf, buf, |x, y, z| {
                 let s = x + y;
                 let u = wave_v((s + z) / 1.2);
                 let v = wave_v((s - z) / 1.2);
                 (amp * (0.5 + 0.25 * (u + v)).clamp(0.0, 1.0), 0.0, 0.0)
             }),
-            Texture::Ribs => run(p0, dx, dz, surf, buf, |_, _, z| {
+            Texture::Ribs => run(p0, dx, dz, first, surf, buf, |_, _, z| {
                 let c = wave_v(z / 1.5).max(0.0);
                 (amp * (c * c), 0.0, 0.0)
             }),
             // a: in a line of text (1) or not (0); b, c: the glyph cell.
-            Texture::Print => run(p0, dx, dz, surf, buf, |x, y, z| {
+            Texture::Print => run(p0, dx, dz, first, surf, buf, |x, y, z| {
                 let line = floor_exact(z / 2.4);
                 (
                     if (z - line * 2.4) < 1.6 { 1.0 } else { 0.0 },
@@ -522,14 +526,14 @@ impl ObjectSpec {
                     floor_exact(z / 0.8) + 97.0 * line,
                 )
             }),
-            Texture::Cardboard => run(p0, dx, dz, surf, buf, |x, y, z| {
+            Texture::Cardboard => run(p0, dx, dz, first, surf, buf, |x, y, z| {
                 (
                     0.5 + 0.5 * wave_v((x + y) / 3.5),
                     floor_exact(x * 4.0),
                     floor_exact(z * 4.0),
                 )
             }),
-            Texture::Grain => run(p0, dx, dz, surf, buf, |x, y, z| {
+            Texture::Grain => run(p0, dx, dz, first, surf, buf, |x, y, z| {
                 (0.0, floor_exact((x + y) * 3.0), floor_exact(z * 3.0))
             }),
         }
@@ -685,6 +689,7 @@ mod tests {
                 p0,
                 dx,
                 dz,
+                0,
                 &depth,
                 &surf,
                 gain,
@@ -692,6 +697,28 @@ mod tests {
                 &mut TextureRow::default(),
                 &mut out,
             );
+            // A part of the row gives the same cells.
+            let mut part = vec![f32::NAN; n - 30];
+            spec.texture_row(
+                p0,
+                dx,
+                dz,
+                20,
+                &depth[20..n - 10],
+                &surf[20..n - 10],
+                gain,
+                fade,
+                &mut TextureRow::default(),
+                &mut part,
+            );
+            for (k, v) in part.iter().enumerate() {
+                assert_eq!(
+                    v.to_bits(),
+                    out[20 + k].to_bits(),
+                    "{} part cell {k}",
+                    spec.name
+                );
+            }
             let mut nonzero = 0;
             for k in 0..n {
                 let (kf, sz) = (k as f64, surf[k] as f64);

@@ -107,6 +107,8 @@ pub struct Scratch {
     dc1: Vec<f32>,
     dc2: Vec<f32>,
     runs: Vec<(u32, u32, u32)>,
+    /// Start of each blur tap's source row (`weighted_rows`).
+    taps: Vec<usize>,
     texrow: TextureRow,
     shear: ShearGrids,
 }
@@ -301,6 +303,39 @@ unsafe fn blend_row_avx2(
         k += 32;
     }
     n
+}
+
+/// `out[i] = sum over taps t, in ascending order, of w[t] * src[offs[t] + i]`, starting from
+/// 0.0: the same sums as one axpy per tap, accumulated in registers 32 (then 8, then 1)
+/// outputs at a time instead of in memory.
+#[inline(always)]
+fn weighted_rows(out: &mut [f32], w: &[f32], src: &[f32], offs: &[usize]) {
+    let n = out.len();
+    assert!(offs.len() == w.len() && offs.iter().all(|&o| o + n <= src.len()));
+    #[inline(always)]
+    fn block<const L: usize>(out: &mut [f32], i: usize, w: &[f32], src: &[f32], offs: &[usize]) {
+        let mut acc = [0.0f32; L];
+        for (&wt, &o) in w.iter().zip(offs) {
+            let v: &[f32; L] = src[o + i..o + i + L].try_into().unwrap();
+            for l in 0..L {
+                acc[l] += wt * v[l];
+            }
+        }
+        out[i..i + L].copy_from_slice(&acc);
+    }
+    let mut i = 0;
+    while i + 32 <= n {
+        block::<32>(out, i, w, src, offs);
+        i += 32;
+    }
+    while i + 8 <= n {
+        block::<8>(out, i, w, src, offs);
+        i += 8;
+    }
+    while i < n {
+        block::<1>(out, i, w, src, offs);
+        i += 1;
+    }
 }
 
 impl Renderer {
@@ -528,6 +563,7 @@ impl Renderer {
             dc1: Vec::with_capacity(self.grid.nx),
             dc2: Vec::with_capacity(self.grid.nx),
             runs: Vec::with_capacity(self.grid.nx + 2),
+            taps: Vec::with_capacity(self.blur.len()),
             texrow: TextureRow::default(),
             shear: ShearGrids::new(&self.sgrid, &self.cfg),
         }
@@ -902,54 +938,61 @@ impl Renderer {
             let row0 = m * nalgebra::Vector3::new(x0, y, 0.0) + tv;
             let (a, b) = (j * nx + r.i0, j * nx + r.i1 + 1);
             s.rdepth[a..b].copy_from_slice(&s.depth[a..b]);
-            let tex = &mut s.tex[a..b];
-            if tex_gain <= 0.0 {
-                tex.iter_mut().for_each(|t| *t = 0.0);
+            s.tex[a..b].iter_mut().for_each(|t| *t = 0.0);
+            // The texture is 0 outside the contact: only the row's span of contact cells.
+            let row = &s.depth[a..b];
+            let (Some(c0), Some(c1), true) = (
+                row.iter().position(|&d| d > 0.0),
+                row.iter().rposition(|&d| d > 0.0),
+                tex_gain > 0.0,
+            ) else {
                 continue;
-            }
+            };
+            let (a, b) = (a + c0, a + c1 + 1);
             model.spec.texture_row(
                 [row0.x, row0.y, row0.z],
                 [cx.x, cx.y, cx.z],
                 [cz.x, cz.y, cz.z],
+                c0,
                 &s.depth[a..b],
                 &s.surf[a..b],
                 tex_gain,
                 fade,
                 &mut s.texrow,
-                tex,
+                &mut s.tex[a..b],
             );
         }
         let kr = self.blur.len() / 2;
         let w_reg = r.i1 + 1 - r.i0;
-        // Rows: pad each row segment (edges replicated), then one contiguous axpy per tap.
+        // Rows: pad each row segment (edges replicated), then the taps' weighted sum.
         s.pad.clear();
         s.pad.resize(w_reg + 2 * kr, 0.0);
         s.acc.clear();
         s.acc.resize(w_reg, 0.0);
+        s.taps.clear();
+        s.taps.extend(0..self.blur.len());
         for j in r.j0..=r.j1 {
             let row = &s.rdepth[j * nx + r.i0..j * nx + r.i1 + 1];
             s.pad[kr..kr + w_reg].copy_from_slice(row);
             let (first, last) = (row[0], row[w_reg - 1]);
             s.pad[..kr].iter_mut().for_each(|v| *v = first);
             s.pad[kr + w_reg..].iter_mut().for_each(|v| *v = last);
-            s.acc.iter_mut().for_each(|v| *v = 0.0);
-            for (t, &wgt) in self.blur.iter().enumerate() {
-                for (o, &v) in s.acc.iter_mut().zip(&s.pad[t..t + w_reg]) {
-                    *o += wgt * v;
-                }
-            }
-            s.tmp[j * nx + r.i0..j * nx + r.i1 + 1].copy_from_slice(&s.acc);
+            weighted_rows(
+                &mut s.tmp[j * nx + r.i0..j * nx + r.i1 + 1],
+                &self.blur,
+                &s.pad,
+                &s.taps,
+            );
         }
-        // Columns: for each output row, an axpy of the (clamped) source rows, then the texture.
+        // Columns: for each output row, the weighted sum of the (clamped) source rows, then
+        // the texture.
         for j in r.j0..=r.j1 {
-            s.acc.iter_mut().for_each(|v| *v = 0.0);
-            for (t, &wgt) in self.blur.iter().enumerate() {
+            s.taps.clear();
+            s.taps.extend((0..self.blur.len()).map(|t| {
                 let jj = (j as i64 + t as i64 - kr as i64).clamp(r.j0 as i64, r.j1 as i64) as usize;
-                let src = &s.tmp[jj * nx + r.i0..jj * nx + r.i1 + 1];
-                for (o, &v) in s.acc.iter_mut().zip(src) {
-                    *o += wgt * v;
-                }
-            }
+                jj * nx + r.i0
+            }));
+            weighted_rows(&mut s.acc, &self.blur, &s.tmp, &s.taps);
             let dst = &mut s.rdepth[j * nx + r.i0..j * nx + r.i1 + 1];
             for ((d, &a), &t) in dst
                 .iter_mut()

@@ -211,15 +211,22 @@ impl ShearGrids {
         // that skips the outside taps); the column pass as row axpys, so that it vectorises.
         let kr = self.kernel.len() / 2;
         let taps = |c: usize, n: usize| (kr.saturating_sub(c), (n + kr - c).min(self.kernel.len()));
+        // Rows as axpys too: tap t adds to the outputs i that it reaches inside the grid, in
+        // ascending t for every i (the same sums as a per-output loop over its taps).
         for j in 0..sny {
             let src = &self.mean_depth[j * snx..(j + 1) * snx];
-            for i in 0..snx {
-                let (t0, t1) = taps(i, snx);
-                let mut s = 0.0;
-                for t in t0..t1 {
-                    s += self.kernel[t] * src[i + t - kr];
+            let out = &mut self.tmp[j * snx..(j + 1) * snx];
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for (t, &w) in self.kernel.iter().enumerate() {
+                // Output i reads src[i + t - kr]: i in [kr - t, snx + kr - t).
+                let (i0, i1) = (kr.saturating_sub(t), (snx + kr).saturating_sub(t).min(snx));
+                if i0 >= i1 {
+                    continue;
                 }
-                self.tmp[j * snx + i] = s;
+                let s0 = i0 + t - kr;
+                for (o, &v) in out[i0..i1].iter_mut().zip(&src[s0..s0 + (i1 - i0)]) {
+                    *o += w * v;
+                }
             }
         }
         for j in 0..sny {
