@@ -1049,15 +1049,15 @@ impl Renderer {
                 &self.light_soa[1][row..row + w_reg],
                 &self.light_soa[2][row..row + w_reg],
             );
-            for (t, (((gx, gy), (d0, d1)), d2)) in
+            for ((((gx, gy), (d0, d1)), d2), ((&i0, &i1), &i2)) in
                 s.gx.iter()
                     .zip(&s.gy)
                     .zip(s.dc0.iter_mut().zip(s.dc1.iter_mut()))
                     .zip(s.dc2.iter_mut())
-                    .enumerate()
+                    .zip(l0.iter().zip(l1).zip(l2))
             {
                 let (gx, gy) = (*gx, *gy);
-                let lc = [l0[t], l1[t], l2[t]];
+                let lc = [i0, i1, i2];
                 let nn = 1.0 / (gx * gx + gy * gy + 1.0).sqrt();
                 let mut dc = [0.0f32; 3];
                 for l in 0..3 {
