@@ -134,6 +134,10 @@ pub struct Renderer {
     /// columns the marker touches.
     sprite_bytes: Vec<u8>,
     sprite_spans: Vec<(u16, u16)>,
+    /// The same factors, each sprite row padded with 255 (factor 1: the pixel unchanged) to
+    /// `sprite_row` bytes, a multiple of 32, for the fixed-width SIMD stamp.
+    sprite_rows: Vec<u8>,
+    sprite_row: usize,
     sprite_w: usize,
     sprite_h: usize,
     sprite_hx: i64,
@@ -214,6 +218,34 @@ unsafe fn expand_full_runs_avx2(delta: &[i16], runs: usize, out: &mut [i16]) {
         let y = _mm256_mullo_epi16(_mm256_shuffle_epi8(vv, mb), wb);
         let r = _mm256_srai_epi16(_mm256_add_epi16(_mm256_add_epi16(x, y), four), 3);
         _mm256_storeu_si256(dst.add(12 * q) as *mut __m256i, r);
+    }
+}
+
+/// A marker sprite's row: `d = (d * (g + 1)) >> 8` for every byte, 32 at a time (the same
+/// arithmetic as the scalar loop). Safety: the CPU must support AVX2; `dst` and `g` have the
+/// same length, a multiple of 32.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stamp_row_avx2(dst: &mut [u8], g: &[u8]) {
+    use std::arch::x86_64::*;
+    assert!(dst.len() == g.len() && dst.len() % 32 == 0);
+    let one = _mm256_set1_epi16(1);
+    for k in (0..dst.len()).step_by(32) {
+        let d = _mm256_loadu_si256(dst.as_ptr().add(k) as *const __m256i);
+        let f = _mm256_loadu_si256(g.as_ptr().add(k) as *const __m256i);
+        let half = |v: __m256i, hi: bool| {
+            _mm256_cvtepu8_epi16(if hi {
+                _mm256_extracti128_si256(v, 1)
+            } else {
+                _mm256_castsi256_si128(v)
+            })
+        };
+        // d * (g + 1) <= 255 * 256 fits in u16; the shift is logical.
+        let lo = _mm256_mullo_epi16(half(d, false), _mm256_add_epi16(half(f, false), one));
+        let hi = _mm256_mullo_epi16(half(d, true), _mm256_add_epi16(half(f, true), one));
+        let (lo, hi) = (_mm256_srli_epi16(lo, 8), _mm256_srli_epi16(hi, 8));
+        let packed = _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
+        _mm256_storeu_si256(dst.as_mut_ptr().add(k) as *mut __m256i, packed);
     }
 }
 
@@ -472,6 +504,14 @@ impl Renderer {
                 _ => (0, 0),
             });
         }
+        let sprite_row = (sprite_w * 3).div_ceil(32) * 32;
+        let mut sprite_rows = vec![255u8; sprite_bytes.len() / (sprite_w * 3) * sprite_row];
+        for (dst, src) in sprite_rows
+            .chunks_exact_mut(sprite_row)
+            .zip(sprite_bytes.chunks_exact(sprite_w * 3))
+        {
+            dst[..src.len()].copy_from_slice(src);
+        }
         let models = catalogue().into_iter().map(ObjectModel::new).collect();
         let sigma = cfg.gel_blur / grid.cell;
         let blur: Vec<f32> = if sigma < 0.3 {
@@ -500,6 +540,8 @@ impl Renderer {
             noise_stride,
             sprite_bytes,
             sprite_spans,
+            sprite_rows,
+            sprite_row,
             sprite_w,
             sprite_h,
             sprite_hx,
@@ -661,6 +703,9 @@ impl Renderer {
         let w = self.cfg.image_width as i64;
         let (sw, sh) = (self.sprite_w, self.sprite_h);
         let (ya, yb) = (ya as i64, yb as i64);
+        #[cfg(target_arch = "x86_64")]
+        let simd = std::arch::is_x86_feature_detected!("avx2");
+        let sr = self.sprite_row;
         for m in placed {
             let (x0, y0) = (m.x0 as i64, m.y0 as i64);
             if y0 > yb || y0 + sh as i64 <= ya {
@@ -674,7 +719,28 @@ impl Renderer {
             // Only the sprite rows inside the band.
             let sy0 = (ya - y0).max(0) as usize;
             let sy1 = ((yb - y0 + 1).min(sh as i64)) as usize;
-            for sy in sy0..sy1 {
+            // A sprite wholly inside the image's columns: its rows stamped at a fixed width
+            // (the padding multiplies by 1, so the bytes past the sprite stay as they are),
+            // but for rows whose padded width would run past the buffer's end.
+            #[allow(unused_mut)]
+            let mut exact_from = sy0;
+            #[cfg(target_arch = "x86_64")]
+            if simd && sx0 == 0 && sx1 == sw {
+                let rows = &self.sprite_rows[phase * sh * sr..(phase + 1) * sh * sr];
+                while exact_from < sy1 {
+                    let sy = exact_from;
+                    let start = (((y0 + sy as i64 - ya) * w + x0) * 3) as usize;
+                    let Some(dst) = rgb.get_mut(start..start + sr) else {
+                        break;
+                    };
+                    if spans[sy].0 < spans[sy].1 {
+                        // SAFETY: AVX2 was detected above; both slices are `sr` bytes long.
+                        unsafe { stamp_row_avx2(dst, &rows[sy * sr..(sy + 1) * sr]) };
+                    }
+                    exact_from += 1;
+                }
+            }
+            for sy in exact_from..sy1 {
                 let (a, b) = spans[sy];
                 let y = y0 + sy as i64;
                 let (cs, ce) = ((a as usize).max(sx0), (b as usize).min(sx1));
@@ -1360,6 +1426,27 @@ mod tests {
                     let (a, b) = (delta[3 * q + p % 3], delta[3 * q + 3 + p % 3]);
                     let want = (a * FULL_WA[p] + b * FULL_WB[p] + 4) >> 3;
                     assert_eq!(out[12 * q + p], want, "run {q} lane {p}");
+                }
+            }
+        }
+        for n in [32usize, 96, 1920] {
+            let d0: Vec<u8> = (0..n).map(|_| lcg(&mut st) as u8).collect();
+            // Factors 255 (the padding: unchanged) and 0 (black) included.
+            let g: Vec<u8> = (0..n)
+                .map(|k| match k % 5 {
+                    0 => 255,
+                    1 => 0,
+                    _ => lcg(&mut st) as u8,
+                })
+                .collect();
+            let mut dst = d0.clone();
+            // SAFETY: AVX2 detected above; equal lengths, multiples of 32.
+            unsafe { stamp_row_avx2(&mut dst, &g) };
+            for k in 0..n {
+                let want = ((d0[k] as u16 * (g[k] as u16 + 1)) >> 8) as u8;
+                assert_eq!(dst[k], want, "stamp byte {k}");
+                if g[k] == 255 {
+                    assert_eq!(dst[k], d0[k]);
                 }
             }
         }
