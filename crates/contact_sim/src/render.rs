@@ -288,7 +288,8 @@ unsafe fn stream_copy_avx2(dst: &mut [u8], src: &[u8]) {
 /// The fused pixel pass over whole 32-byte blocks of a patch row:
 /// `d = clamp(clamp(bg + noise) + ((a * wa + b * wb + 32) >> 6), 0, 255)`, the same integer
 /// arithmetic as the scalar loop (no intermediate overflows i16). Returns the number of bytes
-/// written (a multiple of 32); the caller does the rest.
+/// written: the whole row when it has at least 32 (the last block overlaps the one before it:
+/// each output byte depends on the inputs alone), else none; the caller does the rest.
 ///
 /// Safety: the CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
@@ -303,18 +304,18 @@ unsafe fn blend_row_avx2(
     wb: i16,
 ) -> usize {
     use std::arch::x86_64::*;
-    let n = dst
+    let len = dst
         .len()
         .min(src.len())
         .min(nz.len())
         .min(ra.len())
-        .min(rb.len())
-        / 32
-        * 32;
+        .min(rb.len());
+    if len < 32 {
+        return 0;
+    }
     let (vwa, vwb) = (_mm256_set1_epi16(wa), _mm256_set1_epi16(wb));
     let (bias, round) = (_mm256_set1_epi8(-128), _mm256_set1_epi16(32));
-    let mut k = 0;
-    while k < n {
+    let mut block = |k: usize| {
         let bg = _mm256_loadu_si256(src.as_ptr().add(k) as *const __m256i);
         let no = _mm256_loadu_si256(nz.as_ptr().add(k) as *const __m256i);
         // clamp(bg + noise, 0, 255): biased into i8, one saturating add, unbiased.
@@ -332,9 +333,14 @@ unsafe fn blend_row_avx2(
         // Saturating pack to u8 (= the clamp), lanes back in order.
         let packed = _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
         _mm256_storeu_si256(dst.as_mut_ptr().add(k) as *mut __m256i, packed);
-        k += 32;
+    };
+    for k in (0..len - 31).step_by(32) {
+        block(k);
     }
-    n
+    if len % 32 != 0 {
+        block(len - 32);
+    }
+    len
 }
 
 /// `out[i] = sum over taps t, in ascending order, of w[t] * src[offs[t] + i]`, starting from
@@ -1463,7 +1469,7 @@ mod tests {
                 let mut dst = vec![0u8; n];
                 // SAFETY: AVX2 detected above.
                 let done = unsafe { blend_row_avx2(&mut dst, &src, &nz, &ra, &rb, 8 - wb, wb) };
-                assert_eq!(done, n / 32 * 32);
+                assert_eq!(done, if n >= 32 { n } else { 0 });
                 for k in 0..done {
                     let base = noisy_add(src[k], nz[k]) as i16;
                     let t = (ra[k] * (8 - wb) + rb[k] * wb + 32) >> 6;
