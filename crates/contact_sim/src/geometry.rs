@@ -230,6 +230,58 @@ struct Edge {
     u_max: f64,
 }
 
+/// The edges of a convex polygon (cell coordinates u, v; a third value ignored).
+#[inline(always)]
+fn edges_of(poly: &[[f64; 3]]) -> [Edge; 8] {
+    let k = poly.len();
+    let mut edges = [Edge::default(); 8];
+    for e in 0..k {
+        let (s, t) = (poly[e], poly[if e + 1 == k { 0 } else { e + 1 }]);
+        let (lo, hi) = if s[1] <= t[1] { (s, t) } else { (t, s) };
+        edges[e] = Edge {
+            v_min: lo[1] - 1e-9,
+            v_max: hi[1] + 1e-9,
+            u0: lo[0],
+            v0: lo[1],
+            du: hi[0] - lo[0],
+            dv: hi[1] - lo[1],
+            flat: (hi[1] - lo[1]).abs() < 1e-12,
+            u_min: lo[0].min(hi[0]),
+            u_max: lo[0].max(hi[0]),
+        };
+    }
+    edges
+}
+
+/// The cells `i_start..=i_end` (clipped to `0..n`) whose centres lie in the convex polygon
+/// of `edges` on line v, within 1e-9 of a cell; None when there are none.
+#[inline(always)]
+fn crossing(edges: &[Edge], v: f64, n: usize) -> Option<(usize, usize)> {
+    let (mut ul, mut ur) = (f64::INFINITY, f64::NEG_INFINITY);
+    for e in edges {
+        if v < e.v_min || v > e.v_max {
+            continue;
+        }
+        if e.flat {
+            ul = ul.min(e.u_min);
+            ur = ur.max(e.u_max);
+            continue;
+        }
+        let u = e.u0 + e.du * (v - e.v0) / e.dv;
+        ul = ul.min(u);
+        ur = ur.max(u);
+    }
+    if ur < ul {
+        return None;
+    }
+    let i_start = ((ul - 1e-9).ceil().max(0.0)) as usize;
+    let i_end_f = (ur + 1e-9).floor().min(n as f64 - 1.0);
+    if i_end_f < i_start as f64 {
+        return None;
+    }
+    Some((i_start, i_end_f as usize))
+}
+
 /// Writes the indentation depth (m, >= 0) of `model` at `pose` into `depth` (nx * ny, row-major;
 /// it must be zero on entry) and `surf_z` (the object's surface z where depth > 0). Returns the
 /// bounding box of the cells written, None without contact.
@@ -285,96 +337,95 @@ pub fn rasterize_depth(
             continue;
         }
         let poly = &poly[..k];
-        let vmin = poly.iter().map(|q| q[1]).fold(f64::INFINITY, f64::min);
-        let vmax = poly.iter().map(|q| q[1]).fold(f64::NEG_INFINITY, f64::max);
+        let (umin, umax) = poly
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+                (a.min(q[0]), b.max(q[0]))
+            });
+        let (vmin, vmax) = poly
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+                (a.min(q[1]), b.max(q[1]))
+            });
+        let curved = grid.curvature > 0.0;
+        // Depth of cell (i, j) from this triangle's plane (`v` = j), kept where it is deeper.
+        let cell = |i: f64, v: f64, dp: &mut f32, sp: &mut f32| -> bool {
+            let z = a + b * i + c * v;
+            let gz = if curved {
+                grid.gel_z(grid.x0 + i * grid.cell, grid.y0 + v * grid.cell)
+            } else {
+                0.0
+            };
+            let d = (gz - z) as f32;
+            let up = d > *dp;
+            *dp = if up { d } else { *dp };
+            *sp = if up { z as f32 } else { *sp };
+            up
+        };
+        let mut grow = |i0: usize, i1: usize, j0: usize, j1: usize| {
+            bbox = Some(match bbox {
+                None => CellBox { i0, i1, j0, j1 },
+                Some(bx) => CellBox {
+                    i0: bx.i0.min(i0),
+                    i1: bx.i1.max(i1),
+                    j0: bx.j0.min(j0),
+                    j1: bx.j1.max(j1),
+                },
+            });
+        };
+        if umax - umin < 8.0 && vmax - vmin > 2.0 * (umax - umin) {
+            // A tall, thin polygon (a facet of a round object lying along the columns): by
+            // columns, each crossing found once for many cells instead of once for the two or
+            // three cells of each row (rows vectorise; they stay for wider polygons).
+            let i_start = (umin.ceil().max(0.0)) as usize;
+            let i_end_f = umax.floor().min(grid.nx as f64 - 1.0);
+            if i_end_f < i_start as f64 {
+                continue;
+            }
+            let mut swapped = [[0.0f64; 3]; 8];
+            for (w, q) in swapped.iter_mut().zip(poly) {
+                *w = [q[1], q[0], q[2]];
+            }
+            let edges = edges_of(&swapped[..k]);
+            for i in i_start..=i_end_f as usize {
+                let u = i as i32 as f64;
+                let Some((j0, j1)) = crossing(&edges[..k], u, grid.ny) else {
+                    continue;
+                };
+                let mut any = false;
+                for j in j0..=j1 {
+                    let k = j * grid.nx + i;
+                    any |= cell(u, j as f64, &mut depth[k], &mut surf_z[k]);
+                }
+                if any {
+                    grow(i, i, j0, j1);
+                }
+            }
+            continue;
+        }
         let j_start = (vmin.ceil().max(0.0)) as usize;
         let j_end_f = vmax.floor().min(grid.ny as f64 - 1.0);
         if j_end_f < j_start as f64 {
             continue;
         }
-        let j_end = j_end_f as usize;
-        // The polygon's edges, each from its lower to its upper end, with the terms of its
-        // row crossing (computed once instead of on every row; the same arithmetic).
-        let mut edges = [Edge::default(); 8];
-        for e in 0..k {
-            let (s, t) = (poly[e], poly[if e + 1 == k { 0 } else { e + 1 }]);
-            let (lo, hi) = if s[1] <= t[1] { (s, t) } else { (t, s) };
-            edges[e] = Edge {
-                v_min: lo[1] - 1e-9,
-                v_max: hi[1] + 1e-9,
-                u0: lo[0],
-                v0: lo[1],
-                du: hi[0] - lo[0],
-                dv: hi[1] - lo[1],
-                flat: (hi[1] - lo[1]).abs() < 1e-12,
-                u_min: lo[0].min(hi[0]),
-                u_max: lo[0].max(hi[0]),
-            };
-        }
-        let edges = &edges[..k];
-        for j in j_start..=j_end {
+        let edges = edges_of(poly);
+        for j in j_start..=j_end_f as usize {
             let v = j as f64;
             // Span of the convex polygon on this row.
-            let (mut ul, mut ur) = (f64::INFINITY, f64::NEG_INFINITY);
-            for e in edges {
-                if v < e.v_min || v > e.v_max {
-                    continue;
-                }
-                if e.flat {
-                    ul = ul.min(e.u_min);
-                    ur = ur.max(e.u_max);
-                    continue;
-                }
-                let u = e.u0 + e.du * (v - e.v0) / e.dv;
-                ul = ul.min(u);
-                ur = ur.max(u);
-            }
-            if ur < ul {
+            let Some((i_start, i_end)) = crossing(&edges[..k], v, grid.nx) else {
                 continue;
-            }
-            let i_start = ((ul - 1e-9).ceil().max(0.0)) as usize;
-            let i_end_f = (ur + 1e-9).floor().min(grid.nx as f64 - 1.0);
-            if i_end_f < i_start as f64 {
-                continue;
-            }
-            let i_end = i_end_f as usize;
+            };
             let row = j * grid.nx;
-            let y = grid.y0 + v * grid.cell;
             // Branch-free (selects, so that it vectorises); indices through i32, whose
             // conversion to f64 vectorises on x86-64 (the same values).
             let mut any = false;
             let dep = &mut depth[row + i_start..=row + i_end];
             let sur = &mut surf_z[row + i_start..=row + i_end];
-            let curved = grid.curvature > 0.0;
             for (t, (dp, sp)) in dep.iter_mut().zip(sur.iter_mut()).enumerate() {
-                let i = (i_start + t) as i32 as f64;
-                let z = a + b * i + c * v;
-                let gz = if curved {
-                    grid.gel_z(grid.x0 + i * grid.cell, y)
-                } else {
-                    0.0
-                };
-                let d = (gz - z) as f32;
-                let up = d > *dp;
-                *dp = if up { d } else { *dp };
-                *sp = if up { z as f32 } else { *sp };
-                any |= up;
+                any |= cell((i_start + t) as i32 as f64, v, dp, sp);
             }
             if any {
-                bbox = Some(match bbox {
-                    None => CellBox {
-                        i0: i_start,
-                        i1: i_end,
-                        j0: j,
-                        j1: j,
-                    },
-                    Some(bx) => CellBox {
-                        i0: bx.i0.min(i_start),
-                        i1: bx.i1.max(i_end),
-                        j0: bx.j0.min(j),
-                        j1: bx.j1.max(j),
-                    },
-                });
+                grow(i_start, i_end, j, j);
             }
         }
     }
@@ -541,6 +592,28 @@ mod tests {
                 assert!((v - exact).abs() < 2e-5, "{v} vs {exact}");
             }
         }
+    }
+
+    #[test]
+    fn a_strip_along_the_columns_is_the_strip_along_the_rows_turned() {
+        // The cylinder along the columns (its facets rasterised by columns) and turned 90 deg
+        // about the pad normal (along the rows: by rows) give the same depth, cell for cell.
+        let (m, g, _) = setup("cylinder");
+        let along_cols = side_pose(0.0175, 0.001, 0.0005, 0.0);
+        let turn = Isometry3::rotation(Vector3::new(0.0, 0.0, FRAC_PI_2));
+        let (a, _) = depth_of(&m, &along_cols, &g);
+        let (b, _) = depth_of(&m, &(turn * along_cols), &g);
+        // Cell (i, j) at (x, y) turns to (-y, x): cell (nx - 1 - (j + (nx - ny) / 2), i - (nx - ny) / 2).
+        let off = (g.nx - g.ny) / 2;
+        let mut inside = 0;
+        for j in 0..g.ny {
+            for i in off..off + g.ny {
+                let (da, db) = (a[j * g.nx + i], b[(i - off) * g.nx + (g.nx - 1 - off - j)]);
+                assert!((da - db).abs() < 1e-8, "cell ({i}, {j}): {da} vs {db}");
+                inside += (da > 0.0) as usize;
+            }
+        }
+        assert!(inside > 3000, "{inside} contact cells compared");
     }
 
     #[test]
