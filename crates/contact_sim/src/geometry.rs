@@ -373,10 +373,20 @@ pub fn rasterize_depth(
                 },
             });
         };
-        if umax - umin < 8.0 && vmax - vmin > 2.0 * (umax - umin) {
+        // Rows or columns, whichever is cheaper: a line costs about as much as ten cells, a
+        // cell of a row about a sixth of a cell of a column (rows vectorise, columns stride).
+        let area = (0..k)
+            .map(|e| {
+                let (p, q) = (poly[e], poly[if e + 1 == k { 0 } else { e + 1 }]);
+                p[0] * q[1] - q[0] * p[1]
+            })
+            .sum::<f64>()
+            .abs()
+            / 2.0;
+        if (vmax - vmin) - (umax - umin) > area / 10.0 {
             // A tall, thin polygon (a facet of a round object lying along the columns): by
-            // columns, each crossing found once for many cells instead of once for the two or
-            // three cells of each row (rows vectorise; they stay for wider polygons).
+            // columns, each crossing found once for many cells instead of once for the few
+            // cells of each row.
             let i_start = (umin.ceil().max(0.0)) as usize;
             let i_end_f = umax.floor().min(grid.nx as f64 - 1.0);
             if i_end_f < i_start as f64 {
