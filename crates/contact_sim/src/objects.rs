@@ -622,7 +622,8 @@ pub fn hash2(a: i64, b: i64) -> f64 {
     h ^= h >> 33;
     h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
     h ^= h >> 33;
-    (h >> 11) as f64 / (1u64 << 53) as f64
+    // Below 2^53, through i64: the same value as `u64 as f64`, in one instruction.
+    ((h >> 11) as i64) as f64 / (1u64 << 53) as f64
 }
 
 #[cfg(test)]
