@@ -249,6 +249,78 @@ unsafe fn stamp_row_avx2(dst: &mut [u8], g: &[u8]) {
     }
 }
 
+/// The shading change of a row of cells as interleaved i16 RGB: `c as i16` of each channel
+/// (Rust's saturating cast: NaN gives 0), 0 where the cell is flat (both slopes 0: a flat cell
+/// changes nothing, exactly, whatever the rounding of the lights). 8 cells at a time with AVX2.
+#[inline(always)]
+fn levels(out: &mut [i16], g: [&[f32]; 2], dc: [&[f32]; 3]) {
+    let n = out.len() / 3;
+    assert!(g.iter().all(|v| v.len() >= n) && dc.iter().all(|v| v.len() >= n));
+    #[allow(unused_mut)]
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 detected just above; the lengths are checked above.
+        done = unsafe { levels_avx2(out, g, dc) };
+    }
+    for k in done..n {
+        let flat = g[0][k] == 0.0 && g[1][k] == 0.0;
+        for c in 0..3 {
+            out[3 * k + c] = if flat { 0 } else { dc[c][k] as i16 };
+        }
+    }
+}
+
+/// [`levels`] for the first `8 * (n / 8)` cells; returns that count. Values are within
+/// +-2040 or NaN (clamped by the caller), so truncation then a saturating pack is the cast.
+/// Safety: the CPU must support AVX2; every input holds at least `out.len() / 3` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn levels_avx2(out: &mut [i16], g: [&[f32]; 2], dc: [&[f32]; 3]) -> usize {
+    use std::arch::x86_64::*;
+    let n = out.len() / 3 / 8 * 8;
+    // Byte shuffles of the interleave: output vector k (8 i16) takes value q = 8 k + p from
+    // channel q % 3, cell q / 3 (of the 8).
+    let mut masks = [[-1i8; 16]; 9];
+    for k in 0..3 {
+        for p in 0..8 {
+            let q = 8 * k + p;
+            let (c, e) = (q % 3, q / 3);
+            masks[3 * k + c][2 * p] = 2 * e as i8;
+            masks[3 * k + c][2 * p + 1] = 2 * e as i8 + 1;
+        }
+    }
+    let masks = masks.map(|m| _mm_loadu_si128(m.as_ptr() as *const __m128i));
+    let zero = _mm256_setzero_ps();
+    for k in (0..n).step_by(8) {
+        let gx = _mm256_loadu_ps(g[0].as_ptr().add(k));
+        let gy = _mm256_loadu_ps(g[1].as_ptr().add(k));
+        let keep = _mm256_or_ps(
+            _mm256_cmp_ps(gx, zero, _CMP_NEQ_UQ),
+            _mm256_cmp_ps(gy, zero, _CMP_NEQ_UQ),
+        );
+        let ch = [0, 1, 2].map(|c| {
+            let v = _mm256_loadu_ps(dc[c].as_ptr().add(k));
+            // NaN and flat cells to 0.0, then truncate and pack with saturation.
+            let v = _mm256_and_ps(v, _mm256_and_ps(keep, _mm256_cmp_ps(v, v, _CMP_ORD_Q)));
+            let i = _mm256_cvttps_epi32(v);
+            _mm_packs_epi32(_mm256_castsi256_si128(i), _mm256_extracti128_si256(i, 1))
+        });
+        let dst = out.as_mut_ptr().add(3 * k) as *mut __m128i;
+        for o in 0..3 {
+            let v = _mm_or_si128(
+                _mm_or_si128(
+                    _mm_shuffle_epi8(ch[0], masks[3 * o]),
+                    _mm_shuffle_epi8(ch[1], masks[3 * o + 1]),
+                ),
+                _mm_shuffle_epi8(ch[2], masks[3 * o + 2]),
+            );
+            _mm_storeu_si128(dst.add(o), v);
+        }
+    }
+    n
+}
+
 /// `dst.copy_from_slice(src)`, with non-temporal stores where AVX2 is available: the frame
 /// goes to memory without first being read into the cache (the copy's bytes are visible to
 /// later loads of this thread as usual; the fence orders them before any later store).
@@ -1149,20 +1221,7 @@ impl Renderer {
                 *d2 = (dc[2] * 8.0).clamp(-2040.0, 2040.0);
             }
             let out = &mut s.delta[row * 3..(row + w_reg) * 3];
-            for (((((o, &gx), &gy), &a), &b), &c) in out
-                .chunks_exact_mut(3)
-                .zip(&s.gx)
-                .zip(&s.gy)
-                .zip(&s.dc0)
-                .zip(&s.dc1)
-                .zip(&s.dc2)
-            {
-                // A flat cell changes nothing (exactly, whatever the rounding of the lights).
-                let flat = gx == 0.0 && gy == 0.0;
-                o[0] = if flat { 0 } else { a as i16 };
-                o[1] = if flat { 0 } else { b as i16 };
-                o[2] = if flat { 0 } else { c as i16 };
-            }
+            levels(out, [&s.gx, &s.gy], [&s.dc0, &s.dc1, &s.dc2]);
         }
     }
 
@@ -1432,6 +1491,45 @@ mod tests {
                     let (a, b) = (delta[3 * q + p % 3], delta[3 * q + 3 + p % 3]);
                     let want = (a * FULL_WA[p] + b * FULL_WB[p] + 4) >> 3;
                     assert_eq!(out[12 * q + p], want, "run {q} lane {p}");
+                }
+            }
+        }
+        for n in [0usize, 7, 8, 9, 96, 161] {
+            // Cells: random slopes (some exactly flat), levels within +-2040, NaN included.
+            let g: Vec<Vec<f32>> = (0..2)
+                .map(|_| {
+                    (0..n)
+                        .map(|k| {
+                            if k % 3 == 0 {
+                                0.0
+                            } else {
+                                (lcg(&mut st) % 200) as f32 - 100.0
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let dc: Vec<Vec<f32>> = (0..3)
+                .map(|_| {
+                    (0..n)
+                        .map(|k| match k % 11 {
+                            5 => f32::NAN,
+                            6 => 2040.0,
+                            7 => -2040.0,
+                            _ => (lcg(&mut st) % 408_000) as f32 / 100.0 - 2040.0,
+                        })
+                        .collect()
+                })
+                .collect();
+            let mut out = vec![7i16; 3 * n];
+            // SAFETY: AVX2 detected above; every input holds n values.
+            let done = unsafe { levels_avx2(&mut out, [&g[0], &g[1]], [&dc[0], &dc[1], &dc[2]]) };
+            assert_eq!(done, n / 8 * 8);
+            for k in 0..done {
+                let flat = g[0][k] == 0.0 && g[1][k] == 0.0;
+                for c in 0..3 {
+                    let want = if flat { 0 } else { dc[c][k] as i16 };
+                    assert_eq!(out[3 * k + c], want, "cell {k} channel {c}");
                 }
             }
         }
