@@ -70,6 +70,9 @@ pub struct ShearGrids {
     tmp: Vec<f64>,
     blurred: Vec<f64>,
     kernel: Vec<f64>,
+    /// Per shear cell of a row: the sum and maximum of its fine cells' depths.
+    sums: Vec<f64>,
+    maxs: Vec<f64>,
 }
 
 impl ShearGrids {
@@ -90,6 +93,8 @@ impl ShearGrids {
             tmp: vec![0.0; n],
             blurred: vec![0.0; n],
             kernel,
+            sums: Vec::with_capacity(sgrid.nx),
+            maxs: Vec::with_capacity(sgrid.nx),
         }
     }
 
@@ -125,16 +130,34 @@ impl ShearGrids {
             bbox.j1 / ratio,
         );
         let mut any = false;
+        // Each shear cell's sum and maximum of its fine cells, row by row and left to right as
+        // in a per-cell loop, but for a whole row of shear cells at once (independent chains).
+        let wc = ci1 + 1 - ci0;
+        let (mut sums, mut maxs) = (
+            std::mem::take(&mut self.sums),
+            std::mem::take(&mut self.maxs),
+        );
         for cj in cj0..=cj1 {
-            for ci in ci0..=ci1 {
-                let (mut sum, mut mx) = (0.0f64, 0.0f64);
-                for j in cj * ratio..(cj + 1) * ratio {
-                    let row = &depth[j * grid.nx + ci * ratio..j * grid.nx + (ci + 1) * ratio];
-                    for &d in row {
-                        sum += d as f64;
-                        mx = mx.max(d as f64);
+            sums.clear();
+            sums.resize(wc, 0.0);
+            maxs.clear();
+            maxs.resize(wc, 0.0);
+            for j in cj * ratio..(cj + 1) * ratio {
+                let row = &depth[j * grid.nx + ci0 * ratio..j * grid.nx + (ci1 + 1) * ratio];
+                for t in 0..ratio {
+                    for ((s, m), cell) in sums
+                        .iter_mut()
+                        .zip(maxs.iter_mut())
+                        .zip(row.chunks_exact(ratio))
+                    {
+                        let d = cell[t] as f64;
+                        *s += d;
+                        *m = m.max(d);
                     }
                 }
+            }
+            for ci in ci0..=ci1 {
+                let (sum, mx) = (sums[ci - ci0], maxs[ci - ci0]);
                 let k = cj * snx + ci;
                 self.mean_depth[k] = sum * inv;
                 if mx > 0.0 {
@@ -146,6 +169,7 @@ impl ShearGrids {
                 }
             }
         }
+        (self.sums, self.maxs) = (sums, maxs);
         if !any {
             return;
         }
@@ -243,12 +267,27 @@ impl ShearGrids {
         }
         let g = cfg.dilation_gain * cfg.dilation_sigma;
         for j in 0..sny {
-            for i in 0..snx {
-                let b = |ii: usize, jj: usize| self.blurred[jj * snx + ii];
+            let b = |ii: usize, jj: usize| self.blurred[jj * snx + ii];
+            let (jl, jr) = (j.saturating_sub(1), (j + 1).min(sny - 1));
+            let gy_div = (jr - jl) as f64 * h;
+            let (up, row, down) = (
+                &self.blurred[jl * snx..(jl + 1) * snx],
+                &self.blurred[j * snx..(j + 1) * snx],
+                &self.blurred[jr * snx..(jr + 1) * snx],
+            );
+            let out = &mut self.dilation[j * snx..(j + 1) * snx];
+            // Central differences inside (divisor 2 h, as `(ir - il) as f64 * h`), one-sided at
+            // the two ends; a loop over the inside that vectorises.
+            let gx_in = 2.0 * h;
+            for (i, o) in out.iter_mut().enumerate().take(snx - 1).skip(1) {
+                let gx = (row[i + 1] - row[i - 1]) / gx_in;
+                let gy = (down[i] - up[i]) / gy_div;
+                *o = [-g * gx, -g * gy];
+            }
+            for i in [0, snx - 1] {
                 let (il, ir) = (i.saturating_sub(1), (i + 1).min(snx - 1));
-                let (jl, jr) = (j.saturating_sub(1), (j + 1).min(sny - 1));
                 let gx = (b(ir, j) - b(il, j)) / ((ir - il) as f64 * h);
-                let gy = (b(i, jr) - b(i, jl)) / ((jr - jl) as f64 * h);
+                let gy = (b(i, jr) - b(i, jl)) / gy_div;
                 self.dilation[j * snx + i] = [-g * gx, -g * gy];
             }
         }
