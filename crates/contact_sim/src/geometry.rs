@@ -215,7 +215,8 @@ pub struct PatchStats {
 }
 
 /// An edge of a clipped triangle in cell coordinates, lower end first: the rows it spans
-/// (with a tolerance) and its crossing `u0 + du (v - v0) / dv` of row v.
+/// (with a tolerance) and its crossing `u0 + du (v - v0) / dv` of row v. (For the columns of a
+/// polygon rasterised by columns, u and v swap roles.)
 #[derive(Clone, Copy, Debug, Default)]
 struct Edge {
     v_min: f64,
@@ -373,8 +374,9 @@ pub fn rasterize_depth(
                 },
             });
         };
-        // Rows or columns, whichever is cheaper: a line costs about as much as ten cells, a
-        // cell of a row about a sixth of a cell of a column (rows vectorise, columns stride).
+        // Rows or columns, whichever an estimate says is cheaper: a line's set-up costs about
+        // six cells of a column, a cell of a row (vectorised) 0.4 of one (strided), so columns
+        // win when height - width > area / 10 (in cells).
         let area = (0..k)
             .map(|e| {
                 let (p, q) = (poly[e], poly[if e + 1 == k { 0 } else { e + 1 }]);
