@@ -195,6 +195,18 @@ def test_determinism_for_a_seed() -> None:
     np.testing.assert_array_equal(first, a)
 
 
+def test_a_reseeded_sim_renders_what_a_new_one_renders() -> None:
+    pose = side_contact_pose("charger", 0.001, theta=0.2)
+    fresh, reseeded = GelSlimSim(seed=7), GelSlimSim(seed=8).reseeded(7)
+    assert reseeded.seed == 7 and reseeded.config == fresh.config
+    a, b = fresh.render_one("charger", pose), reseeded.render_one("charger", pose)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.markers, b.markers)
+    np.testing.assert_array_equal(a.shear, b.shear)
+    np.testing.assert_array_equal(fresh.reference_frame(3), reseeded.reference_frame(3))
+    np.testing.assert_array_equal(fresh.reference_markers, reseeded.reference_markers)
+
+
 def test_texture_is_in_the_rgb_not_in_the_markers() -> None:
     pose = side_contact_pose("cylinder", 0.001)
     plain = GelSlimSim(dataclasses.replace(SensorConfig(), texture_gain=0.0)).render_one(

@@ -194,6 +194,18 @@ class GelSlimSim:
         self._key = 0
         self.reference_markers: np.ndarray = self._r.reference_markers()
 
+    def reseeded(self, seed: int) -> GelSlimSim:
+        """A sim of the same config with another seed: the same frames as
+        ``GelSlimSim(self.config, seed)``, built in about 1 ms instead of 20 (only the noise
+        depends on the seed; the lit background and the sprites are copied)."""
+        sim = object.__new__(GelSlimSim)
+        sim.config = self.config
+        sim.seed = int(seed)
+        sim._r = self._r.reseeded(sim.seed)
+        sim._key = 0
+        sim.reference_markers = self.reference_markers.copy()
+        return sim
+
     @property
     def image_size(self) -> tuple[int, int]:
         return self._r.image_size

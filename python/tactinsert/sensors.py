@@ -279,7 +279,10 @@ class SimGelSlimPair:
 
         if config is not None:
             self.config = config
-        self.sim = GelSlimSim(self.config, seed=seed)
+        if config is not None and config != self.sim.config:
+            self.sim = GelSlimSim(config, seed=seed)
+        else:  # the same config: only the noise is new (the same frames, 20x cheaper)
+            self.sim = self.sim.reseeded(seed)
 
     def start(self, object_name: str, grasp_pad_poses: np.ndarray) -> None:
         self._object = object_name

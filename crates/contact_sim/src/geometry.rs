@@ -42,6 +42,7 @@ pub fn pose_from_array(a: &[f64]) -> Result<Pose, String> {
 }
 
 /// An object ready for contact queries: its mesh with face normals, and the parry3d shape.
+#[derive(Clone)]
 pub struct ObjectModel {
     pub spec: ObjectSpec,
     pub vertices: Vec<Point3<f64>>,

@@ -114,6 +114,7 @@ pub struct Scratch {
 }
 
 /// The renderer of one sensor configuration.
+#[derive(Clone)]
 pub struct Renderer {
     pub cfg: SensorConfig,
     /// Shading/depth grid (cells of `grid_step` px) and shear grid (`shear_step` px).
@@ -415,6 +416,28 @@ unsafe fn blend_row_avx2(
     len
 }
 
+/// The noise tile of a seed (signed levels): NOISE_ROWS rows, each a full image row plus
+/// NOISE_SHIFT pixels of slack, Box-Muller Gaussians of `noise_std` rounded to levels; and its
+/// row stride in bytes.
+fn noise_tile(cfg: &SensorConfig, seed: u64) -> (Vec<i8>, usize) {
+    let noise_stride = (cfg.image_width + NOISE_SHIFT) * 3;
+    let mut noise = vec![0i8; NOISE_ROWS * noise_stride];
+    let mut state = splitmix(seed ^ 0x005E_ED0F_401E);
+    for v in noise.chunks_mut(2) {
+        state = splitmix(state);
+        let u1 = ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+        state = splitmix(state);
+        let u2 = (state >> 11) as f64 / (1u64 << 53) as f64;
+        let r = (-2.0 * u1.ln()).sqrt() * cfg.noise_std;
+        let a = 2.0 * std::f64::consts::PI * u2;
+        v[0] = (r * a.cos()).round().clamp(-127.0, 127.0) as i8;
+        if v.len() > 1 {
+            v[1] = (r * a.sin()).round().clamp(-127.0, 127.0) as i8;
+        }
+    }
+    (noise, noise_stride)
+}
+
 /// `out[i] = sum over taps t, in ascending order, of w[t] * src[offs[t] + i]`, starting from
 /// 0.0: the same sums as one axpy per tap, accumulated in registers 32 (then 8, then 1)
 /// outputs at a time instead of in memory.
@@ -525,22 +548,7 @@ impl Renderer {
                 light_cells[j * grid.nx + i] = [s[0] as f32, s[1] as f32, s[2] as f32];
             }
         }
-        // Noise tile: NOISE_ROWS rows, each a full image row plus NOISE_SHIFT pixels of slack.
-        let noise_stride = (w + NOISE_SHIFT) * 3;
-        let mut noise = vec![0i8; NOISE_ROWS * noise_stride];
-        let mut state = splitmix(seed ^ 0x005E_ED0F_401E);
-        for v in noise.chunks_mut(2) {
-            state = splitmix(state);
-            let u1 = ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-            state = splitmix(state);
-            let u2 = (state >> 11) as f64 / (1u64 << 53) as f64;
-            let r = (-2.0 * u1.ln()).sqrt() * cfg.noise_std;
-            let a = 2.0 * std::f64::consts::PI * u2;
-            v[0] = (r * a.cos()).round().clamp(-127.0, 127.0) as i8;
-            if v.len() > 1 {
-                v[1] = (r * a.sin()).round().clamp(-127.0, 127.0) as i8;
-            }
-        }
+        let (noise, noise_stride) = noise_tile(&cfg, seed);
         // Marker sprites: factor (256 - 256 * darkness * alpha) for each sub-pixel phase.
         let (rad, edge) = (cfg.marker_dot_radius, cfg.marker_edge);
         let half_sep = match cfg.marker_style {
@@ -629,6 +637,21 @@ impl Renderer {
             seed,
             id: RENDERER_IDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         })
+    }
+
+    /// The renderer of the same config with another seed: the same frames as
+    /// `Renderer::new(cfg, seed)`, but only the noise is computed (the lit background, the
+    /// sprites and the object models are the config's and are copied: about 1 ms instead of
+    /// 20). An env reseeds its sensor on every seeded reset.
+    pub fn reseeded(&self, seed: u64) -> Renderer {
+        let (noise, noise_stride) = noise_tile(&self.cfg, seed);
+        Renderer {
+            noise,
+            noise_stride,
+            seed,
+            id: RENDERER_IDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            ..self.clone()
+        }
     }
 
     pub fn n_markers(&self) -> usize {

@@ -275,6 +275,29 @@ fn rendering_is_deterministic_for_a_seed() {
 }
 
 #[test]
+fn a_reseeded_renderer_renders_what_a_new_one_renders() {
+    let pose = side_press(0.001, 0.001);
+    let base = Renderer::new(SensorConfig::default(), 4).unwrap();
+    let (fresh, reseeded) = (renderer(), base.reseeded(3));
+    for key in [5, 6] {
+        let (a, b) = (
+            render(&fresh, "hexagon", &pose, &pose, key),
+            render(&reseeded, "hexagon", &pose, &pose, key),
+        );
+        assert_eq!(a.rgb, b.rgb, "frame key {key}");
+        assert_eq!(a.markers, b.markers);
+        assert_eq!((a.depth, a.shear), (b.depth, b.shear));
+    }
+    let mut r0 = vec![0u8; fresh.frame_len()];
+    let mut r1 = vec![0u8; fresh.frame_len()];
+    fresh.reference_frame(9, &mut r0);
+    reseeded.reference_frame(9, &mut r1);
+    assert_eq!(r0, r1);
+    base.reference_frame(9, &mut r1);
+    assert_ne!(r0, r1, "the base keeps its own noise");
+}
+
+#[test]
 fn no_contact_frame_is_the_reference_frame() {
     let r = renderer();
     let away = Isometry3::translation(0.0, 0.0, 0.01) * side_press(0.0, 0.0);

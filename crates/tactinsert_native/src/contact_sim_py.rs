@@ -305,6 +305,14 @@ impl PyRenderer {
         Ok(PyRenderer { inner })
     }
 
+    /// The renderer of the same config with another seed (only the noise is recomputed; the
+    /// same frames as a new renderer of that config and seed).
+    fn reseeded(&self, py: Python<'_>, seed: u64) -> PyRenderer {
+        PyRenderer {
+            inner: py.detach(|| self.inner.reseeded(seed)),
+        }
+    }
+
     /// (height, width) of the frames.
     #[getter]
     fn image_size(&self) -> (usize, usize) {
