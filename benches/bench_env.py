@@ -5,7 +5,9 @@ Runs on ONE core: the native thread pool is limited to 1 thread before tactinser
 Prints a table and, as its last line, one JSON object with ``attempts_per_s``, ``physics_ms``,
 ``render_ms``, ``track_ms``, ``episode_start_ms`` (a reset's new grasp: reference frames and
 trackers, averaged over all attempts), ``obs_ms`` (the rest: observation, reward, glue),
-``cpu_s_per_attempt``, ``load_avg_1min`` and ``replay_mb_per_3000`` (per observation mode: the
+``cpu_s_per_attempt``, ``seeded_reset_cpu_ms`` (a reset with a seed, as every training episode
+and evaluation trial makes: the sensor's noise rebuilt, one attempt at zero error),
+``load_avg_1min`` and ``replay_mb_per_3000`` (per observation mode: the
 observations of 3000 transitions, obs and next obs both stored, plus action, reward, error).
 
     .venv/bin/python benches/bench_env.py [--attempts 60] [--mode flow] [--kept-frames-only]
@@ -78,6 +80,12 @@ def run(
             total.append(dt)
     wall = time.perf_counter() - t_start
     cpu = time.process_time() - c_start
+    # A seeded reset, as the trainer and the evaluation make one per episode (the sensor is
+    # reseeded: its noise rebuilt) with one attempt at zero error; CPU time, 10 resets.
+    c0 = time.process_time()
+    for k in range(10):
+        env.reset(seed=seed + 1 + k, options={"error": (0.0, 0.0, 0.0)})
+    seeded_reset = (time.process_time() - c0) / 10
     ms = lambda v: 1000.0 * float(np.mean(v)) if v else 0.0  # noqa: E731
     return {
         "attempts_per_s": n / wall,
@@ -89,6 +97,7 @@ def run(
         # the rest of a step: observation, reward, python glue
         "obs_ms": ms(total) - ms(phys) - ms(rend) - ms(trk) - ms(start),
         "cpu_s_per_attempt": cpu / max(n, 1),
+        "seeded_reset_cpu_ms": 1000.0 * seeded_reset,
         "wall_s": wall,
         "load_avg_1min": os.getloadavg()[0],
     }
@@ -118,7 +127,14 @@ def main() -> None:
         f"  attempts/s      {res['attempts_per_s']:8.2f}   (paper's robot {PAPER_ROBOT_ATTEMPTS_PER_S:.3f}/s, "
         f"ratio {res['ratio_vs_paper_robot']:.0f}x)"
     )
-    for k in ("physics_ms", "render_ms", "track_ms", "episode_start_ms", "obs_ms"):
+    for k in (
+        "physics_ms",
+        "render_ms",
+        "track_ms",
+        "episode_start_ms",
+        "obs_ms",
+        "seeded_reset_cpu_ms",
+    ):
         print(f"  {k:<15} {res[k]:8.2f}")
     print(f"  replay MB / 3000 transitions: {res['replay_mb_per_3000']}")
     print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.items()}))
