@@ -537,15 +537,26 @@ impl ObjectSpec {
                 (0.0, floor_exact((x + y) * 3.0), floor_exact(z * 3.0))
             }),
         }
-        // Pass 2: the hashes (scalar, memoised) and the masked product.
+        // Pass 2: the hashes and the masked product: 4 cells at a time with AVX2 for the
+        // textures that hash, then (or else) scalar with a memo of the last hash.
+        #[allow(unused_mut)]
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if matches!(
+            self.texture,
+            Texture::Print | Texture::Cardboard | Texture::Grain
+        ) && std::arch::is_x86_feature_detected!("avx2")
+        {
+            // SAFETY: AVX2 detected just above; every buffer holds `n` values.
+            done = unsafe { self.hashed_cells_avx2(depth, buf, gain, out) };
+        }
         let mut memo = HashMemo::default();
-        for ((((o, &d), &a), (&b, &c)), &f) in out
+        let cells = out
             .iter_mut()
             .zip(depth)
             .zip(&buf.a)
-            .zip(buf.b.iter().zip(&buf.c))
-            .zip(&buf.fade)
-        {
+            .zip(buf.b.iter().zip(&buf.c));
+        for ((((o, &d), &a), (&b, &c)), &f) in cells.zip(&buf.fade).skip(done) {
             if d <= 0.0 {
                 *o = 0.0;
                 continue;
@@ -565,6 +576,112 @@ impl ObjectSpec {
             *o = (h * gain * f) as f32;
         }
     }
+}
+
+impl ObjectSpec {
+    /// Pass 2 of [`Self::texture_row`] for the hashing textures, 4 cells at a time: the same
+    /// values as the scalar pass (the hash in exact 64-bit integer arithmetic, the products in
+    /// the same order). Returns the number of cells done (a multiple of 4).
+    ///
+    /// Safety: the CPU must support AVX2; `buf`'s rows and `depth` hold `out.len()` values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn hashed_cells_avx2(
+        &self,
+        depth: &[f32],
+        buf: &TextureRow,
+        gain: f64,
+        out: &mut [f32],
+    ) -> usize {
+        use std::arch::x86_64::*;
+        let n = out.len() / 4 * 4;
+        assert!(depth.len() >= n && buf.a.len() >= n && buf.b.len() >= n && buf.c.len() >= n);
+        assert!(buf.fade.len() >= n);
+        let amp = _mm256_set1_pd(self.texture_amplitude);
+        let (vgain, zero) = (_mm256_set1_pd(gain), _mm256_setzero_pd());
+        let (c07, c03, c045) = (
+            _mm256_set1_pd(0.7),
+            _mm256_set1_pd(0.3),
+            _mm256_set1_pd(0.45),
+        );
+        for k in (0..n).step_by(4) {
+            let ld = |v: &[f64]| _mm256_loadu_pd(v.as_ptr().add(k));
+            let (a, h) = (ld(&buf.a), hash2_avx2(ld(&buf.b), ld(&buf.c)));
+            let ht = match self.texture {
+                Texture::Print => {
+                    let on = _mm256_and_pd(
+                        _mm256_cmp_pd(a, zero, _CMP_GT_OQ),
+                        _mm256_cmp_pd(h, c045, _CMP_GT_OQ),
+                    );
+                    _mm256_and_pd(on, amp)
+                }
+                Texture::Cardboard => _mm256_mul_pd(
+                    amp,
+                    _mm256_add_pd(_mm256_mul_pd(c07, a), _mm256_mul_pd(c03, h)),
+                ),
+                _ => _mm256_mul_pd(amp, h),
+            };
+            let v = _mm256_cvtpd_ps(_mm256_mul_pd(_mm256_mul_pd(ht, vgain), ld(&buf.fade)));
+            // 0 where `d <= 0.0` (outside the contact), the value elsewhere (NaN included).
+            let d = _mm_loadu_ps(depth.as_ptr().add(k));
+            let inside = _mm_cmp_ps(d, _mm_setzero_ps(), _CMP_NLE_UQ);
+            _mm_storeu_ps(out.as_mut_ptr().add(k), _mm_and_ps(v, inside));
+        }
+        n
+    }
+}
+
+/// [`hash2`] of 4 lanes of integral floats (|x| < 2^51), in AVX2's 32-bit multiplies: the
+/// same 64-bit values and the same float. Safety: the CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn hash2_avx2(
+    a: std::arch::x86_64::__m256d,
+    b: std::arch::x86_64::__m256d,
+) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // Integral |x| < 2^51 to i64: x + 1.5 * 2^52 holds x in its low mantissa bits.
+    let magic = _mm256_set1_pd(6_755_399_441_055_744.0);
+    let to_i64 = |x: __m256d| {
+        _mm256_sub_epi64(
+            _mm256_castpd_si256(_mm256_add_pd(x, magic)),
+            _mm256_castpd_si256(magic),
+        )
+    };
+    // The low 64 bits of x * k.
+    let mul = |x: __m256i, k: u64| {
+        let (klo, khi) = (
+            _mm256_set1_epi64x(k as u32 as i64),
+            _mm256_set1_epi64x((k >> 32) as i64),
+        );
+        let lo = _mm256_mul_epu32(x, klo);
+        let cross = _mm256_add_epi64(
+            _mm256_mul_epu32(_mm256_srli_epi64(x, 32), klo),
+            _mm256_mul_epu32(x, khi),
+        );
+        _mm256_add_epi64(lo, _mm256_slli_epi64(cross, 32))
+    };
+    let mut h = _mm256_xor_si256(
+        mul(to_i64(a), 0x9E37_79B9_7F4A_7C15),
+        mul(to_i64(b), 0xC2B2_AE3D_27D4_EB4F),
+    );
+    h = _mm256_xor_si256(h, _mm256_srli_epi64(h, 33));
+    h = mul(h, 0xFF51_AFD7_ED55_8CCD);
+    h = _mm256_xor_si256(h, _mm256_srli_epi64(h, 33));
+    let v = _mm256_srli_epi64(h, 11); // < 2^53
+                                      // u64 < 2^53 to f64 exactly: its high 21 and low 32 bits, each through 2^52's mantissa.
+    let two52 = _mm256_set1_pd(4_503_599_627_370_496.0);
+    let half = |x: __m256i| {
+        _mm256_sub_pd(
+            _mm256_castsi256_pd(_mm256_or_si256(x, _mm256_castpd_si256(two52))),
+            two52,
+        )
+    };
+    let lo = half(_mm256_and_si256(v, _mm256_set1_epi64x(0xFFFF_FFFF)));
+    let hi = half(_mm256_srli_epi64(v, 32));
+    let f = _mm256_add_pd(_mm256_mul_pd(hi, _mm256_set1_pd(4_294_967_296.0)), lo);
+    _mm256_mul_pd(f, _mm256_set1_pd(1.0 / 9_007_199_254_740_992.0))
 }
 
 /// The last `hash2` computed: its arguments and value.
@@ -654,6 +771,52 @@ mod tests {
             assert_eq!(floor_exact(x), x.floor(), "{x}");
             assert_eq!(floor_exact(x), fast_floor(x), "{x}");
             assert_eq!(wave_v(x), wave(x), "{x}");
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn hash2_avx2_is_hash2() {
+        use std::arch::x86_64::*;
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let big = (1i64 << 51) - 1;
+        let mut vals: Vec<i64> = vec![
+            0,
+            1,
+            -1,
+            2,
+            -2,
+            97,
+            -97,
+            123_456_789,
+            -987_654_321,
+            big,
+            -big,
+        ];
+        vals.extend((-300..300).map(|k| k * 7919 + k * k * 31));
+        for w in vals.windows(8) {
+            let (a, b) = (&w[..4], &w[4..]);
+            let f = |v: &[i64]| [v[0] as f64, v[1] as f64, v[2] as f64, v[3] as f64];
+            let mut got = [0.0f64; 4];
+            // SAFETY: AVX2 detected above.
+            unsafe {
+                let h = hash2_avx2(
+                    _mm256_loadu_pd(f(a).as_ptr()),
+                    _mm256_loadu_pd(f(b).as_ptr()),
+                );
+                _mm256_storeu_pd(got.as_mut_ptr(), h);
+            }
+            for l in 0..4 {
+                assert_eq!(
+                    got[l].to_bits(),
+                    hash2(a[l], b[l]).to_bits(),
+                    "{} {}",
+                    a[l],
+                    b[l]
+                );
+            }
         }
     }
 
