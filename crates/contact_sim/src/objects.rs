@@ -669,8 +669,8 @@ unsafe fn hash2_avx2(
     h = _mm256_xor_si256(h, _mm256_srli_epi64(h, 33));
     h = mul(h, 0xFF51_AFD7_ED55_8CCD);
     h = _mm256_xor_si256(h, _mm256_srli_epi64(h, 33));
-    let v = _mm256_srli_epi64(h, 11); // < 2^53
-                                      // u64 < 2^53 to f64 exactly: its high 21 and low 32 bits, each through 2^52's mantissa.
+    // v < 2^53 to f64 exactly: its high 21 and low 32 bits, each through 2^52's mantissa.
+    let v = _mm256_srli_epi64(h, 11);
     let two52 = _mm256_set1_pd(4_503_599_627_370_496.0);
     let half = |x: __m256i| {
         _mm256_sub_pd(
