@@ -358,16 +358,42 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     states, actions = r.states, r.actions
     expected = fitted_gains(actions, np.clip(-states, -1.0, 1.0))
     proposed = trainer.calibration_attempts(cfg.calibration.episodes, gains=expected)
-    trainer.close()
     assert len(states) == cal["points"]
     np.testing.assert_allclose(cal["regression_gains"], expected)
     assert cal["proposed_gains"] == cal["regression_gains"]
-    # adopted exactly when the same episodes, run with them, return more on average
-    v = cal["validation"]
-    assert cal["adopted"] == (v["return_proposed"] > v["return_trained"])
-    assert cal["gains"] == (cal["proposed_gains"] if cal["adopted"] else [1.0, 1.0, 1.0])
+    # adopted exactly when the same episodes, run with them, return more on average; else
+    # each proposed gain alone is tried, and the best that returns more is adopted
+    v, tried = cal["validation"], cal["candidates"]
     assert v["return_trained"] == pytest.approx(float(r.returns.mean()))
     assert v["return_proposed"] == pytest.approx(float(proposed.returns.mean()))
+    if cal["proposed_gains"] == [1.0, 1.0, 1.0]:
+        assert tried == [] and not cal["adopted"]
+    else:
+        assert tried[0] == {
+            "gains": cal["proposed_gains"],
+            "return": v["return_proposed"],
+            "success": v["success_proposed"],
+        }
+    if v["return_proposed"] > v["return_trained"]:
+        assert len(tried) == 1 and cal["adopted"] and cal["gains"] == cal["proposed_gains"]
+    else:
+        singles = [
+            [g if j == i else 1.0 for j in range(3)]
+            for i, g in enumerate(cal["proposed_gains"])
+            if g != 1.0
+        ]
+        singles = [s for s in singles if s != cal["proposed_gains"]]
+        assert [t["gains"] for t in tried[1:]] == singles
+        better = [t for t in tried if t["return"] > v["return_trained"]]
+        assert cal["adopted"] == bool(better)
+        best = max(better, key=lambda t: t["return"])["gains"] if better else [1.0, 1.0, 1.0]
+        assert cal["gains"] == best
+        for t in tried[1:]:  # each candidate's return replayed from the same episodes
+            again = trainer.calibration_attempts(
+                cfg.calibration.episodes, gains=np.asarray(t["gains"])
+            )
+            assert t["return"] == pytest.approx(float(again.returns.mean()))
+    trainer.close()
     # the same run calibrated again by the critic, from the command line; no training
     before = load_checkpoint(run / "checkpoint.pt")
     assert cli.main(["calibrate", str(run), "--method", "critic", "--episodes", "3"]) == 0
@@ -388,6 +414,56 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
         from tactinsert.training import recalibrate
 
         recalibrate(train(tiny("sl"), tmp_path / "sl", progress=False))
+
+
+def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkeypatch) -> None:
+    # Synthetic returns on the same episodes: the actor as trained 1.0, the whole proposal
+    # (0.3, 0, 0.5) 0.5, its gains alone 1.2 (x), 0.8 (y), 1.5 (theta): theta's alone is kept.
+    import tactinsert.training.trainer as T
+    from tactinsert.training.trainer import Rollouts
+
+    cfg = tiny("rl_no_curriculum", budget=30)
+    run = train(cfg, tmp_path / "run", progress=False)
+    trainer = Trainer(cfg, tmp_path / "again", progress=False)
+    trainer.load(load_checkpoint(run / "checkpoint.pt"))
+    table = {
+        (1.0, 1.0, 1.0): 1.0,
+        (0.3, 0.0, 0.5): 0.5,
+        (0.3, 1.0, 1.0): 1.2,
+        (1.0, 0.0, 1.0): 0.8,
+        (1.0, 1.0, 0.5): 1.5,
+    }
+    asked = []
+
+    def attempts(episodes, first=0, gains=None):
+        g = (1.0, 1.0, 1.0) if gains is None else tuple(float(v) for v in gains)
+        asked.append(g)
+        z = np.zeros((4, 3))
+        return Rollouts(z, z, 4, np.full(2, table[g]), np.zeros(2, dtype=bool))
+
+    monkeypatch.setattr(trainer, "calibration_attempts", attempts)
+    monkeypatch.setattr(T, "fitted_gains", lambda a, t: np.array([0.3, 0.0, 0.5]))
+    trainer.calibrate()
+    cal = trainer.calibration
+    trainer.close()
+    assert asked == list(table)
+    assert [c["gains"] for c in cal["candidates"]] == [list(g) for g in list(table)[1:]]
+    assert cal["adopted"] and cal["gains"] == [1.0, 1.0, 0.5]
+    assert cal["proposed_gains"] == [0.3, 0.0, 0.5]
+    assert cal["validation"]["return_proposed"] == 0.5
+    # without the fallback the proposal is simply rejected
+    trainer = Trainer(
+        dataclasses.replace(
+            cfg, calibration=dataclasses.replace(cfg.calibration, single_outputs=False)
+        ),
+        tmp_path / "off",
+        progress=False,
+    )
+    trainer.load(load_checkpoint(run / "checkpoint.pt"))
+    monkeypatch.setattr(trainer, "calibration_attempts", attempts)
+    trainer.calibrate()
+    assert not trainer.calibration["adopted"] and trainer.calibration["gains"] == [1.0, 1.0, 1.0]
+    trainer.close()
 
 
 def test_calibration_off_leaves_the_trained_actor(tmp_path) -> None:

@@ -30,7 +30,10 @@ def run(args: argparse.Namespace) -> int:
     cal = recalibrate(args.run, method=args.method, episodes=args.episodes)
     gains = ", ".join(f"{g:.2f}" for g in cal["proposed_gains"])
     v = cal["validation"]
-    verdict = "adopted" if cal["adopted"] else "not adopted: the policy is the actor as trained"
+    kept = ", ".join(f"{g:.2f}" for g in cal["gains"])
+    verdict = (
+        f"adopted ({kept})" if cal["adopted"] else "not adopted: the policy is the actor as trained"
+    )
     print(
         f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
         f"{cal['episodes']} episodes in the {cal['env']}; mean return {v['return_trained']:.2f} "

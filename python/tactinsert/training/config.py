@@ -88,12 +88,17 @@ class CalibrationConfig:
     within 0.06 and the same success (86.2 / 86.3 % on the training objects), the critic's
     varied by up to 0.35 per output (85.5 / 83.9 %); the check is there because a one-step fit
     can stop a policy whose steps help over several (the demo's quick RL*: gains 0, 0, 0;
-    docs/results.md, session 5)."""
+    docs/results.md, session 5). With ``single_outputs``, a proposal that is not adopted is
+    followed by each of its gains alone (the others left at 1) on the same episodes, and the one
+    that returns most, if more than the actor as trained, is adopted: a seed-2 RL* whose
+    proposal (0.34, 0, 0) would have stopped its y steps was left moving its yaw at random
+    (docs/results.md, session 6)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
     method: str = "regression"
     grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
     sweeps: int = 3  # coordinate-ascent passes over the outputs
+    single_outputs: bool = True  # a rejected proposal: try each of its gains alone
 
     def __post_init__(self) -> None:
         if self.method not in ("critic", "regression"):

@@ -525,7 +525,9 @@ class Trainer:
         ``CalibrationConfig``; the gains of its ``method`` are proposed, the same episodes run
         again with them, and they are adopted only if their mean return is higher (a gain that
         fits one step can still stop a policy whose steps help over several: the demo's quick
-        RL* got gains of 0 for x, y and theta)."""
+        RL* got gains of 0 for x, y and theta). If not, and ``single_outputs``, each proposed
+        gain alone is tried on the same episodes; the best of those that return more is
+        adopted."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
@@ -538,19 +540,38 @@ class Trainer:
         proposed = regression if c.method == "regression" else search.gains
         ones = [1.0] * len(self.scale)
         check = trained
+        candidates = []  # (gains, the same episodes run with them), in the order tried
         if proposed != ones:
             check = self.calibration_attempts(c.episodes, gains=np.asarray(proposed))
-        adopted = bool(check.returns.mean() > trained.returns.mean())
-        gains = proposed if adopted else ones
+            candidates.append((proposed, check))
+        base = float(trained.returns.mean())
+        if c.single_outputs and not check.returns.mean() > base:
+            for i, g in enumerate(proposed):
+                single = ones[:i] + [g] + ones[i + 1 :]
+                if g != 1.0 and single != proposed:
+                    candidates.append(
+                        (single, self.calibration_attempts(c.episodes, gains=np.asarray(single)))
+                    )
+        better = [(g, r) for g, r in candidates if r.returns.mean() > base]
+        gains = max(better, key=lambda gr: gr[1].returns.mean())[0] if better else ones
+        adopted = bool(better)
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
             "episodes": c.episodes,
-            "env_attempts": trained.attempts + (check.attempts if check is not trained else 0),
+            "env_attempts": trained.attempts + sum(r.attempts for _, r in candidates),
             "method": c.method,
             "gains": gains,
             "proposed_gains": proposed,
             "adopted": adopted,
+            "candidates": [  # every set of gains tried on the same episodes
+                {
+                    "gains": g,
+                    "return": float(r.returns.mean()),
+                    "success": float(r.successes.mean()),
+                }
+                for g, r in candidates
+            ],
             "critic_gains": search.gains,
             "regression_gains": regression,
             "validation": {  # the same episodes with the actor as trained / the proposed gains
@@ -569,10 +590,12 @@ class Trainer:
         if self.progress:
             v = self.calibration["validation"]
             g = ", ".join(f"{x:.2f}" for x in proposed)
+            kept = ", ".join(f"{x:.2f}" for x in gains)
             print(
                 f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
                 f"{c.episodes} episodes; mean return {v['return_trained']:.2f} as trained, "
-                f"{v['return_proposed']:.2f} with them: {'adopted' if adopted else 'not adopted'}",
+                f"{v['return_proposed']:.2f} with them; "
+                + (f"adopted: ({kept})" if adopted else "not adopted"),
                 flush=True,
             )
 
