@@ -188,9 +188,13 @@ class GelSlimSim:
     """
 
     def __init__(self, config: SensorConfig | None = None, seed: int = 0) -> None:
-        self.config = config or SensorConfig()
-        self.seed = int(seed)
-        self._r = _native.GelSlimRenderer(self.config.to_native(), self.seed)
+        config = config or SensorConfig()
+        self._setup(config, int(seed), _native.GelSlimRenderer(config.to_native(), int(seed)))
+
+    def _setup(self, config: SensorConfig, seed: int, renderer: Any) -> None:
+        self.config = config
+        self.seed = seed
+        self._r = renderer
         self._key = 0
         self.reference_markers: np.ndarray = self._r.reference_markers()
 
@@ -199,11 +203,7 @@ class GelSlimSim:
         ``GelSlimSim(self.config, seed)``, built in about 1 ms instead of 20 (only the noise
         depends on the seed; the lit background and the sprites are copied)."""
         sim = object.__new__(GelSlimSim)
-        sim.config = self.config
-        sim.seed = int(seed)
-        sim._r = self._r.reseeded(sim.seed)
-        sim._key = 0
-        sim.reference_markers = self.reference_markers.copy()
+        sim._setup(self.config, int(seed), self._r.reseeded(int(seed)))
         return sim
 
     @property
