@@ -30,7 +30,9 @@ NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, t
 
 @pytest.fixture(scope="module")
 def flow_env() -> InsertionEnv:
-    return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False)
+    return InsertionEnv(
+        env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False, keep_rgb="all"
+    )
 
 
 @pytest.mark.slow
@@ -144,13 +146,46 @@ def test_mirror_flow_flips_with_the_error(flow_env: InsertionEnv) -> None:
 
 
 def test_rgb_observation_is_the_downsampled_frames() -> None:
-    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="rgb", grasp=NO_NOISE)
+    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="rgb", grasp=NO_NOISE, keep_rgb="all")
     obs, _ = env.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
     rgb = env.last_attempt.reading.rgb
     assert rgb.shape[:2] == (30, 2)  # the whole window: 30 frames at 60 fps per sensor
     last = cv2.resize(rgb[-1, 1], (64, 48), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
     assert np.array_equal(obs[-1, 3:6], last)
     assert obs.dtype == np.uint8 and obs.shape == (12, 6, 48, 64)
+
+
+def test_keep_rgb_keeps_what_is_asked_and_changes_no_observation() -> None:
+    """Frames are tracked in cache and only the pixels asked for are kept: "auto" in flow mode
+    keeps none (asking for an rgb observation then says why it cannot), "observed" the 12
+    observed frames; the flow and rgb observations are those of keeping every frame."""
+    kw = dict(env="hole", objects="cuboid", grasp=NO_NOISE, render_all_frames=False)
+    opts = {"error": (0.004, 0.001, 0.0)}
+    envs = {k: InsertionEnv(keep_rgb=k, **kw) for k in ("auto", "observed", "all")}
+    obs = {k: e.reset(seed=3, options=opts)[0] for k, e in envs.items()}
+    assert np.array_equal(obs["auto"], obs["all"]) and np.array_equal(obs["observed"], obs["all"])
+    auto = envs["auto"].last_attempt
+    assert auto.reading.rgb.shape[0] == 0 and len(auto.reading.rgb_frames) == 0
+    with pytest.raises(ValueError, match="kept the pixels of frames"):
+        envs["auto"].observation_for(auto, "rgb")
+    observed, full = envs["observed"].last_attempt, envs["all"].last_attempt
+    assert observed.reading.rgb.shape[0] == 12 and full.reading.rgb_frames is None
+    rgb = envs["observed"].observation_for(observed, "rgb")
+    assert np.array_equal(rgb, envs["all"].observation_for(full, "rgb"))
+    with pytest.raises(ValueError, match="keep_rgb: expected one of"):
+        InsertionEnv(keep_rgb="some", **kw)
+
+
+def test_an_attempt_reads_the_wrist_sensor_and_leaves_the_model_as_it_was() -> None:
+    """MuJoCo evaluates the sensors only at the F/T samples; the model's flags come back."""
+    import mujoco
+
+    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft", decide_by="truth")
+    env.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
+    c = env.robot._compiled("cuboid")
+    assert not int(c.model.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    ft = env.last_attempt.record.ft
+    assert ft.shape == (120, 6) and np.isfinite(ft).all() and ft[:, 2].min() < -1.0
 
 
 def test_replay_sensor_reproduces_the_simulated_flow(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -56,3 +58,66 @@ def test_tracked_positions_match_the_ground_truth(setup, name: str) -> None:
     assert ok.mean() > 0.9
     err = np.linalg.norm(res.positions - truth, axis=2)[ok]
     assert err.mean() < 0.2, f"{name}: mean error {err.mean():.3f} px"
+
+
+def _press(name: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two pads' poses (n, 2, 7) of a press that deepens and shears, and their grasps (2, 7)."""
+    grasp = side_contact_pose(name, 0.0006)
+    poses = np.stack(
+        [
+            [
+                side_contact_pose(name, 0.0006 + 1e-4 * k / n, 4e-4 * k / n, -3e-4 * k / n),
+                side_contact_pose(name, 0.0006 + 5e-5 * k / n, -2e-4 * k / n, 5e-4 * k / n),
+            ]
+            for k in range(n)
+        ]
+    )
+    return poses, np.stack([grasp, grasp])
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_render_and_track_is_render_then_track_bit_for_bit(setup, parallel: bool) -> None:
+    """Each frame tracked as it is rendered (in cache) gives what rendering the acquisition and
+    then tracking it gives: the same kept frames, truth, statistics and every tracked array."""
+    _, tracker, _, _ = setup
+    poses, grasps = _press("cuboid", 8)
+    batch = GelSlimSim(seed=2).render("cuboid", poses, grasps, parallel=False)
+    want = tracking.track_acquisition(batch.rgb, [tracker, tracker])
+    keep = [0, 5, 7]
+    acq, native = GelSlimSim(seed=2).render_and_track(
+        "cuboid", poses, grasps, [tracker.core, tracker.core], keep, parallel=parallel
+    )
+    got = tracking.track_results(native)
+    assert acq.rgb.shape == (3, 2, *batch.rgb.shape[2:])
+    assert np.array_equal(acq.rgb, batch.rgb[keep])
+    assert np.array_equal(acq.markers, batch.markers)
+    assert np.array_equal(acq.slip, batch.slip) and np.array_equal(acq.max_depth, batch.max_depth)
+    assert acq.meta["render_s"] > 0 and acq.meta["track_s"] > 0
+    assert np.abs(want[0].mean_shift).max() > 1.0, "the markers move"
+    for a, b in zip(got, want, strict=True):
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), f.name)
+
+
+def test_render_and_track_rejects_bad_input_with_clear_errors(setup) -> None:
+    _, tracker, _, _ = setup
+    sim = GelSlimSim(seed=2)
+    poses, grasps = _press("cuboid", 3)
+    core = tracker.core
+    with pytest.raises(ValueError, match="keep: expected increasing frame indices"):
+        sim.render_and_track("cuboid", poses, grasps, [core, core], [2, 1])
+    with pytest.raises(ValueError, match=r"keep: expected increasing frame indices in \[0, 3\)"):
+        sim.render_and_track("cuboid", poses, grasps, [core, core], [3])
+    with pytest.raises(ValueError, match="one tracker per pad"):
+        sim.render_and_track("cuboid", poses, grasps, [core], [])
+    with pytest.raises(ValueError, match="grasp_poses"):
+        sim.render_and_track("cuboid", poses, grasps[:1], [core, core], [])
+    bad = poses.copy()
+    bad[1, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="poses"):
+        sim.render_and_track("cuboid", bad, grasps, [core, core], [])
+    small = tracking.MarkerTracker.from_reference(
+        np.ascontiguousarray(sim.reference_frame()[::2, ::2])
+    )
+    with pytest.raises(ValueError, match="expects 240x320 frames"):
+        sim.render_and_track("cuboid", poses, grasps, [core, small.core], [])

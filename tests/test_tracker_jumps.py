@@ -15,7 +15,7 @@ from tactinsert.tracking import TrackerConfig
 
 @pytest.fixture(scope="module")
 def env() -> InsertionEnv:
-    return InsertionEnv(env="hole", objects="cuboid")
+    return InsertionEnv(env="hole", objects="cuboid", keep_rgb="all")
 
 
 def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None = None):

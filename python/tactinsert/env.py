@@ -35,6 +35,10 @@ pushed up in the grasp before it slid in (docs/results.md, probe section).
 The sensor's gel/object friction is the grasp's (``sensor_config_for``): the gel gives way at the
 traction at which the grasp slips.
 ``render_all_frames=False`` renders and tracks only the 12 kept frames (2.5x faster).
+``keep_rgb`` says which frames' pixels the attempt's reading keeps (``info`` never holds them):
+``"auto"`` what the observation needs (the 12 observed frames in ``rgb`` mode, none otherwise:
+each frame is tracked while still in cache and not written out), ``"observed"`` the 12
+(``observation_for(res, "rgb")`` in any mode, as the probe does), ``"all"`` every frame.
 
 Vector envs: ``gym.make_vec("tactinsert/Insertion-v0", num_envs=N, vectorization_mode="async",
 vector_kwargs={"context": "spawn"})``. Use "spawn" (or "forkserver"): forking a process whose
@@ -75,6 +79,7 @@ from tactinsert.robot import DescentConfig, GraspVariation, MujocoRobot
 
 ACTION_SCALE = np.array([0.006, 0.006, math.radians(10.0)])  # (m, m, rad) per unit action
 OBS_MODES = ("flow", "rgb", "ft")
+KEEP_RGB = ("auto", "observed", "all")
 FRAMES_KEPT = 12
 FT_KEPT = 32
 FLOW_GRID = (24, 32)
@@ -166,6 +171,10 @@ class EnvConfig:
     sensor_config: Any = None
     randomize_sensor: bool = False  # a SensorConfig.randomized(rng) per seeded reset
     render_all_frames: bool = True  # False: render/track only the 12 kept frames (faster)
+    # which frames' pixels a reading keeps (every frame is rendered and tracked either way):
+    # "auto" what the observation needs (the 12 observed frames in rgb mode, none otherwise),
+    # "observed" the 12 observed frames (observation_for(res, "rgb") in any mode), "all"
+    keep_rgb: str = "auto"
     tracker_config: Any = None  # tactinsert.tracking.TrackerConfig; None = its defaults
     # how the tracker's slip evidence becomes "blocked" (tactinsert.sensors.BlockedDetector)
     blocked_detector: Any = None  # None = BlockedDetector() defaults
@@ -177,6 +186,8 @@ class EnvConfig:
         scenes._check_env(self.env)
         observation_space(self.obs_mode)
         AttemptConfig(self.decide_by)
+        if self.keep_rgb not in KEEP_RGB:
+            raise ValueError(f"keep_rgb: expected one of {KEEP_RGB}, got {self.keep_rgb!r}")
         if not self.objects:
             raise ValueError("objects: expected at least one object name")
 
@@ -219,17 +230,22 @@ class InsertionEnv(gym.Env):
         self._own_sensor = sensor is None
         self._sensor_seed = 0 if seed is None else int(seed)
         needs_tactile = cfg.decide_by == "detector" or cfg.obs_mode != "ft"
+        self._frame_idx = frame_indices(cfg.descent.n_frames, FRAMES_KEPT)
         if sensor is None and needs_tactile:
             from tactinsert.sensors import SimGelSlimPair
 
+            observed = tuple(int(i) for i in self._frame_idx)
+            keep = {"all": None, "observed": observed}.get(
+                cfg.keep_rgb, observed if cfg.obs_mode == "rgb" else ()
+            )
             sensor = SimGelSlimPair(
                 sensor_config_for(cfg.physics, cfg.sensor_config),
                 seed=self._sensor_seed,
                 tracker_config=cfg.tracker_config,
                 detector=cfg.blocked_detector,
+                keep_rgb=keep,
             )
         self.sensor = sensor
-        self._frame_idx = frame_indices(cfg.descent.n_frames, FRAMES_KEPT)
         kept = None if cfg.render_all_frames else tuple(int(i) for i in self._frame_idx)
         self._attempt_cfg = AttemptConfig(cfg.decide_by, kept)
         # indices of the kept frames in what the sensor returns
@@ -363,7 +379,7 @@ class InsertionEnv(gym.Env):
             return np.clip(np.nan_to_num(obs), -FLOW_LIMIT, FLOW_LIMIT).astype(np.float32)
         import cv2
 
-        rgb = np.asarray(reading.rgb)[self._obs_idx]  # (12, P, H, W, 3)
+        rgb = reading.rgb_at(self._obs_idx)  # (12, P, H, W, 3)
         out = np.empty(space.shape, np.uint8)
         for f in range(FRAMES_KEPT):
             for p in range(2):

@@ -110,6 +110,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         theta_range=cfg.theta_range,
         render_all_frames=cfg.render_all_frames,
         grasp=cfg.grasp,
+        keep_rgb="observed",  # every mode's observation of the same attempts
     )
     feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
     errors, obj_ids, blocked, truth, unstable, raw = [], [], [], [], [], []

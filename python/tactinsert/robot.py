@@ -348,6 +348,17 @@ class MujocoRobot:
         recorded[ft_steps] = True
         recorded[[0, n_steps - 1]] = True
         record = recorded.tolist()
+        # The wrist sensor is read only at its samples and the tare: MuJoCo evaluates sensors
+        # only on those steps (the dynamics do not depend on them; the same readings).
+        opt = m.opt
+        no_sensors = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        flags_on = int(opt.disableflags) & ~no_sensors
+        sensed = np.zeros(n_steps, dtype=bool)
+        sensed[ft_steps] = True
+        sensed[0] = True
+        sensor_flags = np.where(sensed, flags_on, flags_on | no_sensors).tolist()
+        sensed_l = sensed.tolist()
+        current_flags = int(opt.disableflags)
         defl = np.zeros((n_steps, 7))
         body_pos = np.zeros((n_steps, 3))
         body_mat = np.zeros((n_steps, 9))
@@ -373,31 +384,37 @@ class MujocoRobot:
         isfinite = math.isfinite
         slip = 0.0  # the largest |anchor|: how far the object slipped in the grasp
         k = 0
-        for k in range(n_steps):
-            mocap_z[2] = hand_z[k]
-            step(m, d)
-            # elasto-plastic grip: past the friction limit the anchor follows (the object slips)
-            qz = float(qpos[zq])
-            f = k_z * (qz - anchor)
-            if abs(f) > f_max:
-                anchor = qz - math.copysign(f_max / k_z, f)
-                spring[zq] = anchor
-                slip = max(slip, abs(anchor))
-            if not (isfinite(qz) and abs(qz) < 1.0):
-                unstable = True
-                break
-            if record[k]:
-                row = defl[k]
-                row[0] = anchor
-                row[1:] = qpos[q_slice]
-                body_pos[k] = xpos_b
-                body_mat[k] = xmat_b
-                if ft_joint:
-                    ft[k] = sensordata[fa : fa + 6]
-                else:
-                    ft[k, :3] = sensordata[fa : fa + 3]
-                    ft[k, 3:] = sensordata[ta : ta + 3]
-        m.qpos_spring[zq] = 0.0
+        try:
+            for k in range(n_steps):
+                mocap_z[2] = hand_z[k]
+                if sensor_flags[k] != current_flags:
+                    current_flags = sensor_flags[k]
+                    opt.disableflags = current_flags
+                step(m, d)
+                # elasto-plastic grip: past the friction limit the anchor follows (the object slips)
+                qz = float(qpos[zq])
+                f = k_z * (qz - anchor)
+                if abs(f) > f_max:
+                    anchor = qz - math.copysign(f_max / k_z, f)
+                    spring[zq] = anchor
+                    slip = max(slip, abs(anchor))
+                if not (isfinite(qz) and abs(qz) < 1.0):
+                    unstable = True
+                    break
+                if record[k]:
+                    row = defl[k]
+                    row[0] = anchor
+                    row[1:] = qpos[q_slice]
+                    body_pos[k] = xpos_b
+                    body_mat[k] = xmat_b
+                    if sensed_l[k] and ft_joint:  # (the F/T is read at the sensed steps only)
+                        ft[k] = sensordata[fa : fa + 6]
+                    elif sensed_l[k]:
+                        ft[k, :3] = sensordata[fa : fa + 3]
+                        ft[k, 3:] = sensordata[ta : ta + 3]
+        finally:
+            m.qpos_spring[zq] = 0.0
+            opt.disableflags = flags_on
         if unstable or not np.isfinite(d.qpos).all():
             unstable = True
             defl[k + 1 :] = np.nan

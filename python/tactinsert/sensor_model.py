@@ -16,6 +16,7 @@ The model itself is in Rust (``contact_sim``; see ``crates/contact_sim/README.md
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -273,14 +274,81 @@ class GelSlimSim:
         depth = np.empty((f, p, gh, gw), np.float32) if fields else None
         mask = np.empty((f, p, gh, gw), np.uint8) if fields else None
         shear = np.empty((f, p, sh, sw, 2), np.float32) if fields else None
-        key = self._key if noise_key is None else int(noise_key)
-        if noise_key is None:
-            self._key += f * p
+        key = self._next_key(f * p, noise_key)
         self._r.render(
             object_name, poses, grasp_poses, key, out, markers, stats, depth, mask, shear, parallel
         )
+        return self._acquisition(object_name, key, out, markers, stats, depth, mask, shear)
+
+    def render_and_track(
+        self,
+        object_name: str,
+        poses: np.ndarray,
+        grasp_poses: np.ndarray,
+        trackers: Sequence[Any],
+        keep: Sequence[int] | np.ndarray = (),
+        out: np.ndarray | None = None,
+        *,
+        parallel: bool = False,
+    ) -> tuple[Acquisition, list[dict[str, np.ndarray]]]:
+        """``render`` with pad p's frames tracked by ``trackers[p]`` (a tracker's native core,
+        ``tactinsert.tracking.MarkerTracker``) as each is rendered, while it is in cache: the
+        same frames, and the tracking ``tracking.track_acquisition`` gives over them, bit for
+        bit, without writing every frame to memory and reading it back. Only the frames at the
+        increasing indices ``keep`` are in the acquisition's ``rgb`` (K, P, H, W, 3) (``out``:
+        an optional preallocated one). Returns the acquisition (its ``meta`` has the seconds
+        spent rendering and tracking, ``render_s`` and ``track_s``) and one tracking dict per
+        pad (``tracking.TrackResult`` fields)."""
+        get_object(object_name)
+        poses = _as_poses("poses", poses, 3)
+        f, p = poses.shape[:2]
+        grasp_poses = _as_poses("grasp_poses", grasp_poses, 2)
+        keep_a = np.asarray(keep, dtype=np.int64).reshape(-1)
+        h, w = self.image_size
+        shape = (len(keep_a), p, h, w, 3)
+        if out is None or out.shape != shape:
+            out = np.empty(shape, np.uint8)
+        markers = np.empty((f, p, self.n_markers, 2), np.float32)
+        stats = np.empty((f, p, 8), np.float64)
+        key = self._next_key(f * p, None)
+        tracks, render_s, track_s = _native.render_and_track(
+            self._r,
+            object_name,
+            poses,
+            grasp_poses,
+            key,
+            list(trackers),
+            keep_a,
+            out,
+            markers,
+            stats,
+            parallel,
+        )
+        acq = self._acquisition(object_name, key, out, markers, stats)
+        acq.meta.update(render_s=render_s, track_s=track_s)
+        return acq, tracks
+
+    def _next_key(self, n: int, noise_key: int | None) -> int:
+        """The noise key of the next ``n`` frames (or ``noise_key``, which takes none)."""
+        if noise_key is not None:
+            return int(noise_key)
+        key = self._key
+        self._key += n
+        return key
+
+    def _acquisition(
+        self,
+        object_name: str,
+        key: int,
+        rgb: np.ndarray,
+        markers: np.ndarray,
+        stats: np.ndarray,
+        depth: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+        shear: np.ndarray | None = None,
+    ) -> Acquisition:
         return Acquisition(
-            rgb=out,
+            rgb=rgb,
             markers=markers,
             reference_markers=self.reference_markers,
             contact=stats[..., 0] > 0.5,

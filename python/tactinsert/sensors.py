@@ -34,7 +34,8 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 class TactileReading:
     """One attempt seen by the tactile sensors (F frames, P sensors)."""
 
-    rgb: np.ndarray  # (F, P, H, W, 3) uint8
+    # (F, P, H, W, 3) uint8; a simulated pair may keep only some frames: see rgb_frames
+    rgb: np.ndarray
     flow: np.ndarray  # (F, P, gh, gw, 2) float32, marker flow in pixels vs the reference frame
     contact: np.ndarray  # (F, P) bool, the detector's contact decision
     slip: np.ndarray  # (F, P) bool, the detector's slip decision
@@ -53,6 +54,23 @@ class TactileReading:
     reference_markers: np.ndarray | None = None  # (M, 2) their rest positions (sim only)
     render_s: float = 0.0
     track_s: float = 0.0
+    # indices (K,) of the F frames that ``rgb`` holds (K of them); None: all F
+    rgb_frames: np.ndarray | None = None
+
+    def rgb_at(self, frames: np.ndarray) -> np.ndarray:
+        """The pixels of the frames at positions ``frames`` (of the F read), (len, P, H, W, 3);
+        ValueError if the reading did not keep them (``rgb_frames``)."""
+        frames = np.asarray(frames, dtype=np.int64)
+        if self.rgb_frames is None:
+            return np.asarray(self.rgb)[frames]
+        kept = np.asarray(self.rgb_frames, dtype=np.int64)
+        pos = np.searchsorted(kept, frames)
+        if (pos >= len(kept)).any() or (kept[np.minimum(pos, len(kept) - 1)] != frames).any():
+            raise ValueError(
+                f"frames {frames.tolist()}: the reading kept the pixels of frames "
+                f"{kept.tolist()} only (SimGelSlimPair keep_rgb; the env's keep_rgb)"
+            )
+        return np.asarray(self.rgb)[pos]
 
     @property
     def slipped(self) -> bool:
@@ -183,7 +201,12 @@ class TrackingPath:
             raise ValueError(
                 f"rgb: expected (F, {len(self.trackers)}, H, W, 3), got {frames.shape}"
             )
-        results = self._tracking.track_acquisition(frames, self.trackers)
+        return self.summarise(self._tracking.track_acquisition(frames, self.trackers), detector)
+
+    def summarise(
+        self, results: Sequence[object], detector: BlockedDetector | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``analyse``'s outputs from one ``tracking.TrackResult`` per sensor."""
         flow = np.stack([np.asarray(r.flow, dtype=np.float32) for r in results], axis=1)
         contact = np.stack([np.asarray(r.contact, dtype=bool) for r in results], axis=1)
         slip = np.stack([np.asarray(r.slip, dtype=bool) for r in results], axis=1)
@@ -203,7 +226,20 @@ class TrackingPath:
         """Track ``rgb`` (F, P, H, W, 3) and decide blocked: a TactileReading (``extra``: its
         other fields)."""
         t0 = time.perf_counter()
-        flow, contact, slip, deviating, shift, local = self.analyse(rgb, detector)
+        return self.reading_of(self.analyse(rgb, detector), rgb, frame_times, detector, t0, **extra)
+
+    def reading_of(
+        self,
+        analysed: tuple[np.ndarray, ...],
+        rgb: np.ndarray,
+        frame_times: np.ndarray,
+        detector: BlockedDetector,
+        t0: float,
+        **extra: object,
+    ) -> TactileReading:
+        """The TactileReading of ``analyse`` (or ``summarise``) outputs, its decision made;
+        ``track_s`` counts from ``t0`` (``time.perf_counter``)."""
+        flow, contact, slip, deviating, shift, local = analysed
         evidence, blocked = detector.evidence_and_decision(
             deviating, shift, self.n_markers, self.spacing, local, frame_times
         )
@@ -241,10 +277,13 @@ class TactileSensor(Protocol):
 class SimGelSlimPair:
     """Two simulated GelSlim sensors: render with contact_sim, track with marker_track.
 
-    The ``rgb`` of a reading is a buffer that the next ``read`` overwrites (copy it to keep it).
-    ``parallel`` is off by default: GelSlimSim's parallel render is not bit-reproducible at the
-    time of writing (a frame's pixels depend on which frame its worker rendered before), and the
-    env's seeded resets must be exact (Gymnasium's check_env tests that).
+    Each frame is tracked as it is rendered, while it is still in cache
+    (``GelSlimSim.render_and_track``: the frames and the tracking of rendering the whole
+    acquisition and then tracking it, bit for bit). ``keep_rgb`` says which frames' pixels a
+    reading keeps: None (default) all, or the indices of the window's frames to keep (an empty
+    tuple: none; the env keeps only what its observation needs); ``TactileReading.rgb_frames``
+    says which they are. The ``rgb`` of a reading is a buffer that the next ``read`` overwrites
+    (copy it to keep it). ``parallel`` (off by default) runs the two pads on their own threads.
     """
 
     n_pads = 2
@@ -256,6 +295,7 @@ class SimGelSlimPair:
         tracker_config: object | None = None,
         parallel: bool = False,
         detector: BlockedDetector | None = None,
+        keep_rgb: Sequence[int] | None = None,
     ) -> None:
         from tactinsert.sensor_model import GelSlimSim
 
@@ -263,11 +303,12 @@ class SimGelSlimPair:
         self.config = config
         self.tracker_config = tracker_config
         self.detector = detector or BlockedDetector()
+        self.keep_rgb = None if keep_rgb is None else tuple(int(i) for i in keep_rgb)
         self.sim = GelSlimSim(config, seed=seed)
         self._object: str | None = None
         self._grasp: np.ndarray | None = None
         self._path: TrackingPath | None = None
-        self._buf: np.ndarray | None = None  # reused output of render (60 frames = 55 MB)
+        self._buf: np.ndarray | None = None  # reused kept frames (all 60 = 55 MB)
         self.reference_rgb: np.ndarray | None = None
         # (P, M, 2) true marker pixels of the reference frames (the grasp at rest): the truth
         # that a tracked displacement (measured against those frames) compares with
@@ -299,30 +340,42 @@ class SimGelSlimPair:
         poses = np.asarray(record.pad_poses, dtype=np.float64)  # type: ignore[attr-defined]
         times = getattr(record, "frame_times", None)
         times = np.arange(len(poses)) / 60.0 if times is None else np.asarray(times, np.float64)
+        window = np.arange(len(poses))  # the window's index of each frame read
         if frames is not None:
+            window = window[np.asarray(frames)]
             poses = poses[np.asarray(frames)]
             times = times[np.asarray(frames)]
         poses = np.ascontiguousarray(poses)
-        f, p = poses.shape[:2]
-        h, w = self.sim.image_size
-        if self._buf is None or self._buf.shape != (f, p, h, w, 3):
-            self._buf = np.empty((f, p, h, w, 3), np.uint8)
-        t0 = time.perf_counter()
-        acq = self.sim.render(
-            self._object, poses, self._grasp, out=self._buf, parallel=self.parallel
+        if self.keep_rgb is None:
+            keep, rgb_frames = np.arange(len(poses)), None
+        else:
+            keep = np.flatnonzero(np.isin(window, self.keep_rgb))
+            rgb_frames = keep
+        path = self._path
+        cores = [t.core for t in path.trackers]
+        t_call = time.perf_counter()
+        acq, tracks = self.sim.render_and_track(
+            self._object, poses, self._grasp, cores, keep, out=self._buf, parallel=self.parallel
         )
-        t1 = time.perf_counter()
-        rgb = np.asarray(acq.rgb)
-        truth = getattr(acq, "slip", None)
-        return self._path.reading(
-            rgb,
+        self._buf = acq.rgb
+        t0 = time.perf_counter()
+        # the call's own overhead counts as rendering, its tracking (in the same loop) as tracking
+        render_s = t0 - t_call - acq.meta["track_s"]
+        results = path._tracking.track_results(tracks)
+        reading = path.reading_of(
+            path.summarise(results, self.detector),
+            acq.rgb,
             times,
             self.detector,
-            slip_truth=None if truth is None else np.asarray(truth, dtype=bool),
-            markers_truth=getattr(acq, "markers", None),
-            reference_markers=getattr(acq, "reference_markers", None),
-            render_s=t1 - t0,
+            t0,
+            slip_truth=np.asarray(acq.slip, dtype=bool),
+            markers_truth=acq.markers,
+            reference_markers=acq.reference_markers,
+            render_s=render_s,
+            rgb_frames=rgb_frames,
         )
+        reading.track_s += acq.meta["track_s"]
+        return reading
 
 
 def _read_image(path: Path) -> np.ndarray:

@@ -161,6 +161,11 @@ class MarkerTracker:
         )
 
     @property
+    def core(self) -> Any:
+        """The native tracker, for native calls that track (``GelSlimSim.render_and_track``)."""
+        return self._core
+
+    @property
     def image_shape(self) -> tuple[int, int]:
         """(H, W) of the frames this tracker accepts."""
         return tuple(self._core.image_shape)
@@ -207,6 +212,11 @@ def track_acquisition(frames: np.ndarray, trackers: Sequence[MarkerTracker]) -> 
     frames = _frames_array(frames, "frames", (4, 5))
     cores = [t._core for t in trackers]
     return [TrackResult._from_native(d) for d in _native.track_acquisition(frames, cores)]
+
+
+def track_results(native: Sequence[dict[str, np.ndarray]]) -> list[TrackResult]:
+    """The TrackResults of native tracking dicts (``GelSlimSim.render_and_track``'s)."""
+    return [TrackResult._from_native(d) for d in native]
 
 
 def subsample_indices(n: int = 30, keep: int = 12) -> np.ndarray:

@@ -86,6 +86,9 @@ static RENDERER_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64
 pub struct Scratch {
     last: Option<LastFrame>,
     emit_simd: bool,
+    /// The frame is written with ordinary stores (it is read again at once, from cache)
+    /// instead of streamed to memory (`Scratch::set_cached_output`).
+    cached_output: bool,
     pos: Vec<[f64; 2]>,
     placed: Vec<Placement>,
     band: Vec<u8>,
@@ -111,6 +114,15 @@ pub struct Scratch {
     taps: Vec<usize>,
     texrow: TextureRow,
     shear: ShearGrids,
+}
+
+impl Scratch {
+    /// Write frames with ordinary stores, for an output that is read again at once (a frame
+    /// tracked while it is still in cache), instead of streaming them to memory (the default,
+    /// for acquisitions of many frames). The pixels are the same either way.
+    pub fn set_cached_output(&mut self, cached: bool) {
+        self.cached_output = cached;
+    }
 }
 
 /// The renderer of one sensor configuration.
@@ -662,6 +674,11 @@ impl Renderer {
         self.cfg.image_width * self.cfg.image_height * 3
     }
 
+    /// The sensor's configuration.
+    pub fn config(&self) -> &SensorConfig {
+        &self.cfg
+    }
+
     /// Index of an object of the catalogue, by name.
     pub fn object_index(&self, name: &str) -> Result<usize, UnknownObject> {
         self.models
@@ -684,6 +701,7 @@ impl Renderer {
         Scratch {
             last: None,
             emit_simd: false,
+            cached_output: false,
             pos: Vec::with_capacity(self.ref_markers.len()),
             placed: Vec::with_capacity(self.ref_markers.len()),
             band: Vec::with_capacity(BAND * self.cfg.image_width * 3),
@@ -966,7 +984,12 @@ impl Renderer {
                 }
             }
             self.draw_markers_rows(&s.placed, buf, ya, yb);
-            stream_copy(&mut out.rgb[ya * rowlen..(yb + 1) * rowlen], buf);
+            let dst = &mut out.rgb[ya * rowlen..(yb + 1) * rowlen];
+            if s.cached_output {
+                dst.copy_from_slice(buf);
+            } else {
+                stream_copy(dst, buf);
+            }
         }
         s.band = band;
         // Ground truth fields.

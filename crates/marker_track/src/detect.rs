@@ -88,6 +88,31 @@ fn add_row(acc: &mut [u32], row: &[u16]) {
     plain(acc, row)
 }
 
+/// Where `row[x] >= keep * bg[x]` (a background pixel, not ink): `sum[x] += row[x]` and
+/// `count[x] += 1`, with AVX2 where the CPU has it.
+fn add_kept(sum: &mut [u32], count: &mut [u32], row: &[u16], bg: &[f32], keep: f32) {
+    #[inline(always)]
+    fn plain(sum: &mut [u32], count: &mut [u32], row: &[u16], bg: &[f32], keep: f32) {
+        for (((s, c), &v), &b) in sum.iter_mut().zip(count.iter_mut()).zip(row).zip(bg) {
+            let k = (v as f32 >= keep * b) as u32;
+            *s += k * v as u32;
+            *c += k;
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(sum: &mut [u32], count: &mut [u32], row: &[u16], bg: &[f32], keep: f32) {
+            plain(sum, count, row, bg, keep)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { avx2(sum, count, row, bg, keep) };
+        }
+    }
+    plain(sum, count, row, bg, keep)
+}
+
 fn x_table(w: usize, block: usize, nbx: usize) -> (Vec<u32>, Vec<f32>) {
     (0..w)
         .map(|x| {
@@ -165,17 +190,23 @@ impl Background {
         let mut row = vec![0u16; w];
         let mut bgrow = vec![0f32; w];
         let keep = 1.0 - dark_threshold;
-        for y in 0..h {
-            frame.intensity_row(y, &mut row);
-            self.row(y, &mut bgrow);
-            let by = y / block;
-            for x in 0..w {
-                let k = by * nbx + x / block;
-                totals[k] += 1;
-                if row[x] as f32 >= keep * bgrow[x] {
-                    sums[k] += row[x] as f64;
-                    counts[k] += 1;
-                }
+        // Per band of `block` rows, the kept pixels' column sums and counts, then per block:
+        // the same integer sums as pixel by pixel (exact in f64), in a loop that vectorises.
+        let (mut colsum, mut colcnt) = (vec![0u32; w], vec![0u32; w]);
+        for by in 0..nby {
+            let (y0, y1) = (by * block, ((by + 1) * block).min(h));
+            colsum.fill(0);
+            colcnt.fill(0);
+            for y in y0..y1 {
+                frame.intensity_row(y, &mut row);
+                self.row(y, &mut bgrow);
+                add_kept(&mut colsum, &mut colcnt, &row, &bgrow, keep);
+            }
+            let k0 = by * nbx;
+            for (bx, (cs, cc)) in colsum.chunks(block).zip(colcnt.chunks(block)).enumerate() {
+                sums[k0 + bx] = cs.iter().map(|&v| v as u64).sum::<u64>() as f64;
+                counts[k0 + bx] = cc.iter().sum();
+                totals[k0 + bx] = (cs.len() * (y1 - y0)) as u32;
             }
         }
         let mut values: Vec<Option<f32>> = (0..nbx * nby)
@@ -715,6 +746,74 @@ mod tests {
     fn noise(n: usize, seed: u64) -> Vec<u8> {
         let mut rng = crate::synth::Rng::new(seed);
         (0..n).map(|_| (rng.next_u64() >> 56) as u8).collect()
+    }
+
+    /// [`Background::refine`] by the definition, pixel by pixel (the loop it replaced).
+    fn refine_by_pixel(bg: &Background, frame: &Frame, dark_threshold: f32) -> Vec<f32> {
+        let (w, h) = (frame.width(), frame.height());
+        let (nbx, nby, block) = (bg.nbx, bg.nby, bg.block);
+        let (mut sums, mut counts, mut totals) = (
+            vec![0f64; nbx * nby],
+            vec![0u32; nbx * nby],
+            vec![0u32; nbx * nby],
+        );
+        let (mut row, mut bgrow) = (vec![0u16; w], vec![0f32; w]);
+        let keep = 1.0 - dark_threshold;
+        for y in 0..h {
+            frame.intensity_row(y, &mut row);
+            bg.row(y, &mut bgrow);
+            for x in 0..w {
+                let k = (y / block) * nbx + x / block;
+                totals[k] += 1;
+                if row[x] as f32 >= keep * bgrow[x] {
+                    sums[k] += row[x] as f64;
+                    counts[k] += 1;
+                }
+            }
+        }
+        (0..nbx * nby)
+            .map(|k| {
+                if counts[k] * 4 >= totals[k] && counts[k] > 0 {
+                    (sums[k] / counts[k] as f64) as f32
+                } else {
+                    f32::NAN // filled from the neighbours: compared where defined
+                }
+            })
+            .collect()
+    }
+
+    /// The banded, vectorised refine gives the block means of the pixel-by-pixel definition
+    /// exactly, on noise (many ink blocks) and on a synthetic marker frame, partial blocks too.
+    #[test]
+    fn refine_matches_pixel_by_pixel() {
+        let synth = crate::synth::SynthConfig::default();
+        let marker = synth.frame(&synth.lattice());
+        let mut cases: Vec<(Vec<u8>, usize, usize)> = vec![(marker, synth.width, synth.height)];
+        for (w, h) in [(640usize, 480usize), (97, 61), (33, 20)] {
+            cases.push((noise(w * h * 3, (w + 3 * h) as u64), w, h));
+        }
+        for (data, w, h) in cases {
+            let f = Frame::new(&data, w, h, 3).unwrap();
+            for block in [4usize, 7, 8] {
+                let bg = Background::estimate(&f, block);
+                for thr in [0.1f32, 0.25, 0.5] {
+                    let want = refine_by_pixel(&bg, &f, thr);
+                    let got = bg.refine(&f, thr);
+                    let mut defined = 0;
+                    for (k, &v) in want.iter().enumerate() {
+                        if !v.is_nan() {
+                            assert_eq!(
+                                v.to_bits(),
+                                got.values[k].to_bits(),
+                                "{w}x{h} block {block} k {k}"
+                            );
+                            defined += 1;
+                        }
+                    }
+                    assert!(defined > 0);
+                }
+            }
+        }
     }
 
     /// The column-sum background equals block means computed pixel by pixel, and the

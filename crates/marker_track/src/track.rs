@@ -1337,23 +1337,48 @@ impl Tracker {
         let m = self.n_markers();
         let mut pos = vec![[0f32; 2]; n_frames * m];
         let mut tracked = vec![false; n_frames * m];
-        let (prev, vel) = (&mut state.prev, &mut state.vel);
         for k in 0..n_frames {
             let f = Frame::new(frame(k), self.width, self.height, channels)?;
-            let (cur, tr) = (
+            self.track_next(
+                &f,
+                state,
                 &mut pos[k * m..(k + 1) * m],
                 &mut tracked[k * m..(k + 1) * m],
-            );
-            self.track_frame(&f, prev, vel, cur, tr)?;
-            if self.cfg.recover_jumps && self.jump_suspected(prev, vel, cur, tr) {
-                self.recover_jump(&f, prev, cur, tr)?;
-            }
-            for i in 0..m {
-                vel[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
-            }
-            prev.copy_from_slice(cur);
+            )?;
         }
         Ok((pos, tracked))
+    }
+
+    /// Tracks the next frame of the sequence that `state` follows (from [`Tracker::new_state`]):
+    /// its positions into `cur` and tracked flags into `tracked` (one per marker), and the state
+    /// moves on to it. Frame by frame, the positions of [`Tracker::track_positions`] (bit for
+    /// bit); the slip base and the frame count are the caller's (see [`Tracker::track_chunk`]).
+    pub fn track_next(
+        &self,
+        f: &Frame,
+        state: &mut TrackState,
+        cur: &mut [[f32; 2]],
+        tracked: &mut [bool],
+    ) -> Result<(), TrackError> {
+        let m = self.n_markers();
+        if state.prev.len() != m || state.vel.len() != m || cur.len() != m || tracked.len() != m {
+            return Err(TrackError::ShapeMismatch(format!(
+                "state, positions and flags must hold {m} markers, hold {}, {} and {}",
+                state.prev.len(),
+                cur.len(),
+                tracked.len()
+            )));
+        }
+        let (prev, vel) = (&mut state.prev, &mut state.vel);
+        self.track_frame(f, prev, vel, cur, tracked)?;
+        if self.cfg.recover_jumps && self.jump_suspected(prev, vel, cur, tracked) {
+            self.recover_jump(f, prev, cur, tracked)?;
+        }
+        for i in 0..m {
+            vel[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
+        }
+        prev.copy_from_slice(cur);
+        Ok(())
     }
 
     /// A fingerprint of the reference (frame size and marker positions), so that a state is

@@ -245,7 +245,7 @@ fn default_sensor_config<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
 }
 
 /// Reads a C-contiguous float64 pose array of shape `expected` and checks it is finite.
-fn poses_from<'py>(
+pub(crate) fn poses_from<'py>(
     name: &str,
     obj: &Bound<'py, PyAny>,
     expected: &[Option<usize>],
@@ -268,7 +268,7 @@ fn poses_from<'py>(
 }
 
 /// A writable, C-contiguous output array of the given shape.
-fn out_array<'py, T: numpy::Element>(
+pub(crate) fn out_array<'py, T: numpy::Element>(
     name: &str,
     dtype: &str,
     obj: &Bound<'py, PyAny>,
@@ -287,8 +287,8 @@ fn out_array<'py, T: numpy::Element>(
 
 /// The GelSlim renderer of one sensor config (precomputes background, noise and sprites).
 #[pyclass(name = "GelSlimRenderer", module = "tactinsert._native", frozen)]
-struct PyRenderer {
-    inner: Renderer,
+pub(crate) struct PyRenderer {
+    pub(crate) inner: Renderer,
 }
 
 #[pymethods]
@@ -487,19 +487,25 @@ impl PyRenderer {
             .collect();
         let mut stats = vec![FrameStats::default(); n];
         py.detach(|| r.render_batch(obj, &pose_v, &grasp_v, key_base, outs, &mut stats, parallel));
-        for (row, s) in st.chunks_mut(8).zip(&stats) {
-            row.copy_from_slice(&[
-                s.contact as u8 as f64,
-                s.area,
-                s.centroid[0],
-                s.centroid[1],
-                s.max_depth,
-                s.normal_force,
-                s.slip_fraction,
-                s.slip as u8 as f64,
-            ]);
-        }
+        write_stats(st, &stats);
         Ok(())
+    }
+}
+
+/// Frame statistics as rows of 8 float64 (contact, area, centroid x, y, max depth, normal
+/// force, slip fraction, slip), the layout of `stats_out`.
+pub(crate) fn write_stats(out: &mut [f64], stats: &[FrameStats]) {
+    for (row, s) in out.chunks_mut(8).zip(stats) {
+        row.copy_from_slice(&[
+            s.contact as u8 as f64,
+            s.area,
+            s.centroid[0],
+            s.centroid[1],
+            s.max_depth,
+            s.normal_force,
+            s.slip_fraction,
+            s.slip as u8 as f64,
+        ]);
     }
 }
 

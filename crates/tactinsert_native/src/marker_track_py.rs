@@ -199,7 +199,7 @@ fn arr<'py, T: numpy::Element>(
     v.into_pyarray(py).reshape(shape.to_vec())
 }
 
-fn output_dict<'py>(py: Python<'py>, o: TrackOutput) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn output_dict<'py>(py: Python<'py>, o: TrackOutput) -> PyResult<Bound<'py, PyDict>> {
     let (f, m) = (o.n_frames, o.n_markers);
     let (gh, gw) = o.flow_grid;
     let d = PyDict::new(py);
@@ -221,8 +221,8 @@ fn output_dict<'py>(py: Python<'py>, o: TrackOutput) -> PyResult<Bound<'py, PyDi
 
 /// A marker tracker built from a reference (no-contact) frame.
 #[pyclass(name = "MarkerTrackerCore", module = "tactinsert._native", frozen)]
-struct PyTracker {
-    inner: Tracker,
+pub(crate) struct PyTracker {
+    pub(crate) inner: Tracker,
     channels: usize,
 }
 

@@ -1,0 +1,82 @@
+//! Times one two-pad acquisition of 30 frames (the env's blocked cuboid), the batch path
+//! (render 60 frames to memory, then track them) against `render_and_track` (each frame
+//! tracked while in cache; none kept), interleaved so that the machine's drift cancels:
+//! `cargo run --release -p tactile_pipeline --example fused` (`N=` rounds, default 40).
+
+#[path = "../tests/scene.rs"]
+mod scene;
+
+use contact_sim::{FrameOut, FrameStats};
+use marker_track::track_acquisition;
+use std::time::Instant;
+use tactile_pipeline::{render_and_track, Outputs};
+
+fn main() {
+    let n: usize = std::env::var("N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40);
+    let sc = scene::scene(30);
+    let r = &sc.renderer;
+    let (flen, m) = (r.frame_len(), r.n_markers());
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let mut rgb = vec![0u8; sc.poses.len() * flen];
+    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
+    let mut stats = vec![FrameStats::default(); sc.poses.len()];
+    let (mut t_batch, mut t_fused) = (Vec::new(), Vec::new());
+    for _ in 0..n {
+        let t = Instant::now();
+        let outs = rgb
+            .chunks_exact_mut(flen)
+            .zip(markers.chunks_exact_mut(2 * m))
+            .map(|(rgb, markers)| FrameOut {
+                rgb,
+                markers,
+                depth: None,
+                mask: None,
+                shear: None,
+            })
+            .collect();
+        r.render_batch(
+            sc.object,
+            &sc.poses,
+            &sc.grasps,
+            sc.key_base,
+            outs,
+            &mut stats,
+            false,
+        );
+        let a = track_acquisition(&rgb, 30, 3, &trackers).unwrap();
+        t_batch.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let out = Outputs {
+            markers: &mut markers,
+            stats: &mut stats,
+            keep: &[],
+            rgb: &mut [],
+        };
+        let (b, _) = render_and_track(
+            r,
+            sc.object,
+            &sc.poses,
+            &sc.grasps,
+            sc.key_base,
+            &trackers,
+            out,
+            false,
+        )
+        .unwrap();
+        t_fused.push(t.elapsed().as_secs_f64() * 1e3);
+        assert_eq!(a[0].tracked, b[0].tracked);
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (b, f) = (med(&mut t_batch), med(&mut t_fused));
+    println!("batch (render to memory, then track): {b:.2} ms per acquisition (median of {n})");
+    println!(
+        "render_and_track (tracked in cache):  {f:.2} ms ({:.2}x)",
+        b / f
+    );
+}

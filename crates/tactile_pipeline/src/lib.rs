@@ -1,0 +1,230 @@
+//! A simulated GelSlim acquisition, rendered and tracked in one pass.
+//!
+//! [`render_and_track`] renders each frame of each pad with `contact_sim` into a buffer of one
+//! frame and tracks it with `marker_track` at once, while it is still in cache; only the frames
+//! asked for are copied out. The results are those of rendering the whole acquisition
+//! (`Renderer::render_batch`) and then tracking it (`marker_track::track_acquisition`), bit for
+//! bit, without writing 60 frames (55 MB) to memory and reading them back.
+
+use contact_sim::{FrameOut, FrameStats, Pose, Renderer};
+use marker_track::{Frame, TrackError, TrackOutput, Tracker};
+use rayon::prelude::*;
+use std::fmt;
+use std::time::Instant;
+
+/// Why an acquisition could not be made.
+#[derive(Debug)]
+pub enum PipelineError {
+    /// Inputs and outputs of inconsistent sizes.
+    Shape(String),
+    /// The tracker refused a frame.
+    Track(TrackError),
+}
+
+impl fmt::Display for PipelineError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PipelineError::Shape(s) => write!(f, "{s}"),
+            PipelineError::Track(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for PipelineError {}
+
+impl From<TrackError> for PipelineError {
+    fn from(e: TrackError) -> Self {
+        PipelineError::Track(e)
+    }
+}
+
+/// Where an acquisition's outputs go, frame-major (`k * P + p` is frame `k` of pad `p`).
+pub struct Outputs<'a> {
+    /// `(F, P, M, 2)` the true marker positions of every frame (`Renderer::n_markers` each).
+    pub markers: &'a mut [f32],
+    /// `(F, P)` each frame's contact statistics.
+    pub stats: &'a mut [FrameStats],
+    /// Frames to copy out, increasing indices into the `F` frames.
+    pub keep: &'a [usize],
+    /// `(keep.len(), P, H, W, 3)` the kept frames' pixels.
+    pub rgb: &'a mut [u8],
+}
+
+/// Renders `F x P` frames of `object` at `poses` (frame-major, `F * P` of them; each pad's
+/// gel stuck since `grasps[p]`) with the noise of frame keys `key_base + k * P + p`, as
+/// `Renderer::render_batch` does, and tracks pad `p`'s frames with `trackers[p]` from its
+/// reference. Returns one [`TrackOutput`] per pad (slip judged from the first frame, as
+/// `marker_track::track_acquisition`). With `parallel`, pads run on their own threads and
+/// frames are analysed in parallel. Also returns where the time went.
+#[allow(clippy::too_many_arguments)]
+pub fn render_and_track(
+    renderer: &Renderer,
+    object: usize,
+    poses: &[Pose],
+    grasps: &[Pose],
+    key_base: u64,
+    trackers: &[&Tracker],
+    out: Outputs<'_>,
+    parallel: bool,
+) -> Result<(Vec<TrackOutput>, Timings), PipelineError> {
+    let n_pads = grasps.len();
+    let shape = |s: String| Err(PipelineError::Shape(s));
+    if n_pads == 0 || trackers.len() != n_pads {
+        return shape(format!(
+            "expected one tracker per pad, got {} trackers for {n_pads} pads",
+            trackers.len()
+        ));
+    }
+    if poses.len() % n_pads != 0 {
+        return shape(format!(
+            "{} poses do not make whole frames of {n_pads} pads",
+            poses.len()
+        ));
+    }
+    let n_frames = poses.len() / n_pads;
+    let (m, flen) = (renderer.n_markers(), renderer.frame_len());
+    let (w, h) = (
+        renderer.config().image_width,
+        renderer.config().image_height,
+    );
+    for (p, t) in trackers.iter().enumerate() {
+        if (t.width(), t.height()) != (w, h) {
+            return shape(format!(
+                "tracker {p} expects {}x{} frames, the renderer makes {w}x{h}",
+                t.width(),
+                t.height()
+            ));
+        }
+    }
+    if out.markers.len() != poses.len() * m * 2 || out.stats.len() != poses.len() {
+        return shape(format!(
+            "markers and stats must hold {} frames of {m} markers, hold {} values and {} stats",
+            poses.len(),
+            out.markers.len(),
+            out.stats.len()
+        ));
+    }
+    if out.keep.windows(2).any(|w| w[0] >= w[1]) || out.keep.iter().any(|&k| k >= n_frames) {
+        return shape(format!(
+            "keep: expected increasing frame indices below {n_frames}, got {:?}",
+            out.keep
+        ));
+    }
+    if out.rgb.len() != out.keep.len() * n_pads * flen {
+        return shape(format!(
+            "rgb must hold {} frames of {flen} bytes, holds {} bytes",
+            out.keep.len() * n_pads,
+            out.rgb.len()
+        ));
+    }
+    // Each pad's outputs, split off so that pads can run on their own threads.
+    let mut pads: Vec<PadOut<'_>> = (0..n_pads).map(|_| PadOut::default()).collect();
+    for (idx, (mk, st)) in out
+        .markers
+        .chunks_exact_mut(2 * m.max(1))
+        .zip(out.stats.iter_mut())
+        .enumerate()
+    {
+        pads[idx % n_pads].markers.push(mk);
+        pads[idx % n_pads].stats.push(st);
+    }
+    for (j, img) in out.rgb.chunks_exact_mut(flen).enumerate() {
+        pads[j % n_pads].rgb.push(img);
+    }
+    type PadResult = Result<(TrackOutput, Timings), PipelineError>;
+    let job = |(p, mut po): (usize, PadOut<'_>)| -> PadResult {
+        let t = trackers[p];
+        let mut s = renderer.scratch();
+        s.set_cached_output(true);
+        let mut buf = vec![0u8; flen];
+        let mut state = t.new_state();
+        let tm = t.n_markers();
+        let mut pos = vec![[0f32; 2]; n_frames * tm];
+        let mut tracked = vec![false; n_frames * tm];
+        let mut kept = out.keep.iter().zip(po.rgb.iter_mut()).peekable();
+        let mut empty: [f32; 0] = [];
+        let mut time = Timings::default();
+        for k in 0..n_frames {
+            let t0 = Instant::now();
+            let idx = k * n_pads + p;
+            let markers: &mut [f32] = match po.markers.get_mut(k) {
+                Some(mk) => mk,
+                None => &mut empty, // no markers at all
+            };
+            *po.stats[k] = renderer.render_frame(
+                object,
+                &poses[idx],
+                &grasps[p],
+                key_base.wrapping_add(idx as u64),
+                &mut s,
+                FrameOut {
+                    rgb: &mut buf,
+                    markers,
+                    depth: None,
+                    mask: None,
+                    shear: None,
+                },
+            );
+            let t1 = Instant::now();
+            let f = Frame::new(&buf, w, h, 3)?;
+            t.track_next(
+                &f,
+                &mut state,
+                &mut pos[k * tm..(k + 1) * tm],
+                &mut tracked[k * tm..(k + 1) * tm],
+            )?;
+            let t2 = Instant::now();
+            if let Some((_, dst)) = kept.next_if(|(&j, _)| j == k) {
+                dst.copy_from_slice(&buf);
+            }
+            time.render_s += (t1 - t0).as_secs_f64();
+            time.track_s += (t2 - t1).as_secs_f64();
+        }
+        let t0 = Instant::now();
+        let analysed = t.analyse(&pos, &tracked, n_frames, parallel);
+        time.track_s += t0.elapsed().as_secs_f64();
+        Ok((analysed, time))
+    };
+    let per_pad: Vec<(TrackOutput, Timings)> = if parallel {
+        pads.into_par_iter()
+            .enumerate()
+            .map(job)
+            .collect::<Result<_, _>>()?
+    } else {
+        pads.into_iter()
+            .enumerate()
+            .map(job)
+            .collect::<Result<_, _>>()?
+    };
+    let mut total = Timings::default();
+    let outputs = per_pad
+        .into_iter()
+        .map(|(o, t)| {
+            total.render_s += t.render_s;
+            total.track_s += t.track_s;
+            o
+        })
+        .collect();
+    Ok((outputs, total))
+}
+
+/// Where an acquisition's time went, summed over the pads (CPU time where pads ran in
+/// parallel): rendering, and tracking with the analysis of the tracked frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    pub render_s: f64,
+    pub track_s: f64,
+}
+
+/// One pad's share of the outputs, in time order.
+#[derive(Default)]
+struct PadOut<'a> {
+    markers: Vec<&'a mut [f32]>,
+    stats: Vec<&'a mut FrameStats>,
+    rgb: Vec<&'a mut [u8]>,
+}
+
+/// This crate's version.
+pub fn version() -> &'static str {
+    env!("CARGO_PKG_VERSION")
+}

@@ -1,0 +1,158 @@
+//! `render_and_track` gives what rendering the whole acquisition and then tracking it gives,
+//! bit for bit: the same frames (where kept), true markers, statistics and tracker outputs.
+
+mod scene;
+
+use contact_sim::{FrameOut, FrameStats};
+use marker_track::{track_acquisition, TrackOutput};
+use tactile_pipeline::{render_and_track, Outputs, PipelineError};
+
+const FRAMES: usize = 30;
+
+/// The batch path: `Renderer::render_batch` into a whole acquisition, then
+/// `track_acquisition` over it.
+fn batch(sc: &scene::Scene) -> (Vec<u8>, Vec<f32>, Vec<FrameStats>, Vec<TrackOutput>) {
+    let r = &sc.renderer;
+    let (flen, m) = (r.frame_len(), r.n_markers());
+    let mut rgb = vec![0u8; sc.poses.len() * flen];
+    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
+    let mut stats = vec![FrameStats::default(); sc.poses.len()];
+    let outs = rgb
+        .chunks_exact_mut(flen)
+        .zip(markers.chunks_exact_mut(2 * m))
+        .map(|(rgb, markers)| FrameOut {
+            rgb,
+            markers,
+            depth: None,
+            mask: None,
+            shear: None,
+        })
+        .collect();
+    r.render_batch(
+        sc.object,
+        &sc.poses,
+        &sc.grasps,
+        sc.key_base,
+        outs,
+        &mut stats,
+        false,
+    );
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let tracked = track_acquisition(&rgb, FRAMES, 3, &trackers).unwrap();
+    (rgb, markers, stats, tracked)
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+fn assert_same(a: &TrackOutput, b: &TrackOutput) {
+    assert_eq!(bits(&a.positions), bits(&b.positions));
+    assert_eq!(a.tracked, b.tracked);
+    assert_eq!(bits(&a.displacement), bits(&b.displacement));
+    assert_eq!(bits(&a.flow), bits(&b.flow));
+    assert_eq!(
+        (&a.contact, &a.slip, &a.deviating),
+        (&b.contact, &b.slip, &b.deviating)
+    );
+    assert_eq!(bits(&a.residual), bits(&b.residual));
+    assert_eq!(a.stick, b.stick);
+    assert_eq!(bits(&a.rotation_deg), bits(&b.rotation_deg));
+    assert_eq!(bits(&a.mean_shift), bits(&b.mean_shift));
+    assert_eq!(bits(&a.divergence), bits(&b.divergence));
+}
+
+#[test]
+fn fused_equals_render_then_track() {
+    let sc = scene::scene(FRAMES);
+    let (rgb, markers, stats, tracked) = batch(&sc);
+    // The grid moves (the check would be empty otherwise) and some frames slip.
+    assert!(tracked[0].mean_shift.iter().any(|v| v.abs() > 1.0));
+    let r = &sc.renderer;
+    let (flen, m) = (r.frame_len(), r.n_markers());
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let keep = [0usize, 3, 29];
+    for parallel in [false, true] {
+        let mut kept = vec![0u8; keep.len() * 2 * flen];
+        let mut mk = vec![0f32; sc.poses.len() * 2 * m];
+        let mut st = vec![FrameStats::default(); sc.poses.len()];
+        let out = Outputs {
+            markers: &mut mk,
+            stats: &mut st,
+            keep: &keep,
+            rgb: &mut kept,
+        };
+        let got = render_and_track(
+            r,
+            sc.object,
+            &sc.poses,
+            &sc.grasps,
+            sc.key_base,
+            &trackers,
+            out,
+            parallel,
+        )
+        .unwrap()
+        .0;
+        assert_eq!(bits(&mk), bits(&markers));
+        assert_eq!(st, stats);
+        for (j, &k) in keep.iter().enumerate() {
+            for p in 0..2 {
+                let want = &rgb[(k * 2 + p) * flen..(k * 2 + p + 1) * flen];
+                assert!(
+                    kept[(j * 2 + p) * flen..(j * 2 + p + 1) * flen] == *want,
+                    "frame {k}"
+                );
+            }
+        }
+        assert_eq!(got.len(), 2);
+        for (a, b) in got.iter().zip(&tracked) {
+            assert_same(a, b);
+        }
+    }
+}
+
+#[test]
+fn inconsistent_sizes_are_errors_not_panics() {
+    let sc = scene::scene(2);
+    let r = &sc.renderer;
+    let m = r.n_markers();
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let run = |keep: &[usize], n_mk: usize, n_rgb: usize, n_trackers: usize| {
+        let mut mk = vec![0f32; n_mk];
+        let mut st = vec![FrameStats::default(); sc.poses.len()];
+        let mut rgb = vec![0u8; n_rgb];
+        let out = Outputs {
+            markers: &mut mk,
+            stats: &mut st,
+            keep,
+            rgb: &mut rgb,
+        };
+        render_and_track(
+            r,
+            sc.object,
+            &sc.poses,
+            &sc.grasps,
+            0,
+            &trackers[..n_trackers],
+            out,
+            false,
+        )
+    };
+    let full = sc.poses.len() * 2 * m;
+    let flen = r.frame_len();
+    assert!(run(&[], full, 0, 2).is_ok());
+    for res in [
+        run(&[], full, 0, 1),            // one tracker for two pads
+        run(&[], full - 2, 0, 2),        // markers too short
+        run(&[1, 0], full, 4 * flen, 2), // keep not increasing
+        run(&[2], full, 2 * flen, 2),    // keep beyond the frames
+        run(&[0], full, flen, 2),        // rgb too short
+    ] {
+        assert!(
+            matches!(res, Err(PipelineError::Shape(_))),
+            "{:?}",
+            res.err()
+        );
+    }
+}

@@ -1,0 +1,119 @@
+//! `render_and_track`: the Python face of `tactile_pipeline` (a simulated acquisition rendered
+//! and tracked frame by frame, while each frame is in cache).
+
+use crate::contact_sim_py::{out_array, poses_from, write_stats, PyRenderer};
+use crate::marker_track_py::{output_dict, PyTracker};
+use crate::validate;
+use contact_sim::FrameStats;
+use marker_track::Tracker;
+use numpy::{PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use tactile_pipeline::Outputs;
+
+/// Renders frames (F, P) of `object` at `poses` (F, P, 7), stuck since `grasp_poses` (P, 7),
+/// with the noise keys of `GelSlimRenderer.render` from `key_base`, and tracks pad p's frames
+/// with `trackers[p]`; the frames at the increasing indices `keep` (K,) int64 go to `rgb_out`
+/// (K, P, H, W, 3) uint8, the true markers to `markers_out` (F, P, M, 2) float32 and the
+/// statistics to `stats_out` (F, P, 8) float64. Returns one tracking dict per pad, as
+/// `track_acquisition` over the rendered frames would (bit for bit), and the seconds spent
+/// rendering and tracking.
+#[pyfunction]
+#[pyo3(signature = (renderer, object, poses, grasp_poses, key_base, trackers, keep, rgb_out,
+                    markers_out, stats_out, parallel=false))]
+#[allow(clippy::too_many_arguments)]
+fn render_and_track<'py>(
+    py: Python<'py>,
+    renderer: PyRef<'py, PyRenderer>,
+    object: &str,
+    poses: &Bound<'py, PyAny>,
+    grasp_poses: &Bound<'py, PyAny>,
+    key_base: u64,
+    trackers: Vec<PyRef<'py, PyTracker>>,
+    keep: &Bound<'py, PyAny>,
+    rgb_out: &Bound<'py, PyAny>,
+    markers_out: &Bound<'py, PyAny>,
+    stats_out: &Bound<'py, PyAny>,
+    parallel: bool,
+) -> PyResult<(Vec<Bound<'py, PyDict>>, f64, f64)> {
+    let r = &renderer.inner;
+    let obj = r
+        .object_index(object)
+        .map_err(|e| PyValueError::new_err(format!("object: {e}")))?;
+    let (pose_v, shape) = poses_from("poses", poses, &[None, None, Some(7)])?;
+    let (f, p) = (shape[0], shape[1]);
+    if p == 0 || trackers.len() != p {
+        return Err(PyValueError::new_err(format!(
+            "trackers: expected one tracker per pad ({p} pads in poses), got {}",
+            trackers.len()
+        )));
+    }
+    let (grasp_v, _) = poses_from("grasp_poses", grasp_poses, &[Some(p), Some(7)])?;
+    let keep_a = validate::array_of::<i64>("keep", "int64", keep)?;
+    validate::shape_is("keep", keep_a.shape(), &[None])?;
+    let keep_r = keep_a.readonly();
+    let keep_v: Vec<usize> = keep_r
+        .as_slice()
+        .map_err(validate::value_error)?
+        .iter()
+        .map(|&k| usize::try_from(k).unwrap_or(usize::MAX))
+        .collect();
+    if keep_v.windows(2).any(|w| w[0] >= w[1]) || keep_v.iter().any(|&k| k >= f) {
+        return Err(PyValueError::new_err(format!(
+            "keep: expected increasing frame indices in [0, {f}), got {:?}",
+            keep_r.as_slice().unwrap_or(&[])
+        )));
+    }
+    let (cfg, m) = (r.config(), r.n_markers());
+    let (h, w) = (cfg.image_height, cfg.image_width);
+    for (k, t) in trackers.iter().enumerate() {
+        if (t.inner.height(), t.inner.width()) != (h, w) {
+            return Err(PyValueError::new_err(format!(
+                "trackers: tracker {k} expects {}x{} frames, the renderer makes {h}x{w}",
+                t.inner.height(),
+                t.inner.width()
+            )));
+        }
+    }
+    let rgb_a = out_array::<u8>("rgb_out", "uint8", rgb_out, &[keep_v.len(), p, h, w, 3])?;
+    let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
+    let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
+    let borrow = |name: &str, e: numpy::BorrowError| {
+        PyValueError::new_err(format!(
+            "{name}: {e} (arrays must be distinct and writeable)"
+        ))
+    };
+    let mut rgb_rw = rgb_a.try_readwrite().map_err(|e| borrow("rgb_out", e))?;
+    let mut mk_rw = mk_a.try_readwrite().map_err(|e| borrow("markers_out", e))?;
+    let mut st_rw = st_a.try_readwrite().map_err(|e| borrow("stats_out", e))?;
+    let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
+    let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
+    let st = st_rw.as_slice_mut().map_err(validate::value_error)?;
+    let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
+    let mut stats = vec![FrameStats::default(); f * p];
+    let (outs, time) = py
+        .detach(|| {
+            let out = Outputs {
+                markers: mk,
+                stats: &mut stats,
+                keep: &keep_v,
+                rgb,
+            };
+            tactile_pipeline::render_and_track(
+                r, obj, &pose_v, &grasp_v, key_base, &refs, out, parallel,
+            )
+        })
+        .map_err(validate::value_error)?;
+    write_stats(st, &stats);
+    let dicts = outs
+        .into_iter()
+        .map(|o| output_dict(py, o))
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok((dicts, time.render_s, time.track_s))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(render_and_track, m)?)?;
+    Ok(())
+}
