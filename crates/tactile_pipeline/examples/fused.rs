@@ -6,8 +6,7 @@
 #[path = "../tests/scene.rs"]
 mod scene;
 
-use contact_sim::{FrameOut, FrameStats};
-use marker_track::track_acquisition;
+use contact_sim::FrameStats;
 use std::time::Instant;
 use tactile_pipeline::{render_and_track, Outputs};
 
@@ -26,27 +25,7 @@ fn main() {
     let (mut t_batch, mut t_fused) = (Vec::new(), Vec::new());
     for _ in 0..n {
         let t = Instant::now();
-        let outs = rgb
-            .chunks_exact_mut(flen)
-            .zip(markers.chunks_exact_mut(2 * m))
-            .map(|(rgb, markers)| FrameOut {
-                rgb,
-                markers,
-                depth: None,
-                mask: None,
-                shear: None,
-            })
-            .collect();
-        r.render_batch(
-            sc.object,
-            &sc.poses,
-            &sc.grasps,
-            sc.key_base,
-            outs,
-            &mut stats,
-            false,
-        );
-        let a = track_acquisition(&rgb, 30, 3, &trackers).unwrap();
+        let a = scene::batch(&sc, &mut rgb, &mut markers, &mut stats);
         t_batch.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
         let out = Outputs {

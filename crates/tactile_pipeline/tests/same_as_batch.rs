@@ -3,44 +3,11 @@
 
 mod scene;
 
-use contact_sim::{FrameOut, FrameStats};
-use marker_track::{track_acquisition, TrackOutput};
+use contact_sim::FrameStats;
+use marker_track::TrackOutput;
 use tactile_pipeline::{render_and_track, Outputs, PipelineError};
 
 const FRAMES: usize = 30;
-
-/// The batch path: `Renderer::render_batch` into a whole acquisition, then
-/// `track_acquisition` over it.
-fn batch(sc: &scene::Scene) -> (Vec<u8>, Vec<f32>, Vec<FrameStats>, Vec<TrackOutput>) {
-    let r = &sc.renderer;
-    let (flen, m) = (r.frame_len(), r.n_markers());
-    let mut rgb = vec![0u8; sc.poses.len() * flen];
-    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
-    let mut stats = vec![FrameStats::default(); sc.poses.len()];
-    let outs = rgb
-        .chunks_exact_mut(flen)
-        .zip(markers.chunks_exact_mut(2 * m))
-        .map(|(rgb, markers)| FrameOut {
-            rgb,
-            markers,
-            depth: None,
-            mask: None,
-            shear: None,
-        })
-        .collect();
-    r.render_batch(
-        sc.object,
-        &sc.poses,
-        &sc.grasps,
-        sc.key_base,
-        outs,
-        &mut stats,
-        false,
-    );
-    let trackers: Vec<_> = sc.trackers.iter().collect();
-    let tracked = track_acquisition(&rgb, FRAMES, 3, &trackers).unwrap();
-    (rgb, markers, stats, tracked)
-}
 
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
@@ -65,11 +32,14 @@ fn assert_same(a: &TrackOutput, b: &TrackOutput) {
 #[test]
 fn fused_equals_render_then_track() {
     let sc = scene::scene(FRAMES);
-    let (rgb, markers, stats, tracked) = batch(&sc);
-    // The grid moves (the check would be empty otherwise) and some frames slip.
-    assert!(tracked[0].mean_shift.iter().any(|v| v.abs() > 1.0));
     let r = &sc.renderer;
     let (flen, m) = (r.frame_len(), r.n_markers());
+    let mut rgb = vec![0u8; sc.poses.len() * flen];
+    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
+    let mut stats = vec![FrameStats::default(); sc.poses.len()];
+    let tracked = scene::batch(&sc, &mut rgb, &mut markers, &mut stats);
+    // The grid moves (the check would be empty otherwise).
+    assert!(tracked[0].mean_shift.iter().any(|v| v.abs() > 1.0));
     let trackers: Vec<_> = sc.trackers.iter().collect();
     let keep = [0usize, 3, 29];
     for parallel in [false, true] {

@@ -2,8 +2,8 @@
 //! pad (a pose recorded from `InsertionEnv.step`), pushed up the pad by 20 um a frame.
 
 use contact_sim::geometry::pose_from_array;
-use contact_sim::{FrameOut, Pose, Renderer, SensorConfig};
-use marker_track::{Frame, Tracker, TrackerConfig};
+use contact_sim::{FrameOut, FrameStats, Pose, Renderer, SensorConfig};
+use marker_track::{track_acquisition, Frame, TrackOutput, Tracker, TrackerConfig};
 use nalgebra::Translation3;
 
 pub struct Scene {
@@ -82,4 +82,39 @@ pub fn scene(n_frames: usize) -> Scene {
         trackers,
         key_base: 2,
     }
+}
+
+/// The path `render_and_track` replaces: `Renderer::render_batch` of the whole acquisition
+/// into `rgb` (`(F, P, H, W, 3)`), `markers` and `stats`, then `track_acquisition` over it.
+pub fn batch(
+    sc: &Scene,
+    rgb: &mut [u8],
+    markers: &mut [f32],
+    stats: &mut [FrameStats],
+) -> Vec<TrackOutput> {
+    let r = &sc.renderer;
+    let (flen, m) = (r.frame_len(), r.n_markers());
+    let outs = rgb
+        .chunks_exact_mut(flen)
+        .zip(markers.chunks_exact_mut(2 * m))
+        .map(|(rgb, markers)| FrameOut {
+            rgb,
+            markers,
+            depth: None,
+            mask: None,
+            shear: None,
+        })
+        .collect();
+    r.render_batch(
+        sc.object,
+        &sc.poses,
+        &sc.grasps,
+        sc.key_base,
+        outs,
+        stats,
+        false,
+    );
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let n_frames = sc.poses.len() / sc.grasps.len();
+    track_acquisition(rgb, n_frames, 3, &trackers).unwrap()
 }

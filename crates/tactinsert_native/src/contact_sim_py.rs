@@ -420,25 +420,35 @@ impl PyRenderer {
         let s_a = shear_out
             .map(|o| out_array::<f32>("shear_out", "float32", o, &[f, p, sh, sw, 2]))
             .transpose()?;
-        let borrow = |name: &str, e: numpy::BorrowError| {
-            PyValueError::new_err(format!(
-                "{name}: {e} (arrays must be distinct and writeable)"
-            ))
-        };
-        let mut rgb_rw = rgb_a.try_readwrite().map_err(|e| borrow("rgb_out", e))?;
-        let mut mk_rw = mk_a.try_readwrite().map_err(|e| borrow("markers_out", e))?;
-        let mut st_rw = st_a.try_readwrite().map_err(|e| borrow("stats_out", e))?;
+        let mut rgb_rw = rgb_a
+            .try_readwrite()
+            .map_err(|e| validate::borrow_error("rgb_out", e))?;
+        let mut mk_rw = mk_a
+            .try_readwrite()
+            .map_err(|e| validate::borrow_error("markers_out", e))?;
+        let mut st_rw = st_a
+            .try_readwrite()
+            .map_err(|e| validate::borrow_error("stats_out", e))?;
         let mut d_rw = d_a
             .as_ref()
-            .map(|a| a.try_readwrite().map_err(|e| borrow("depth_out", e)))
+            .map(|a| {
+                a.try_readwrite()
+                    .map_err(|e| validate::borrow_error("depth_out", e))
+            })
             .transpose()?;
         let mut m_rw = m_a
             .as_ref()
-            .map(|a| a.try_readwrite().map_err(|e| borrow("mask_out", e)))
+            .map(|a| {
+                a.try_readwrite()
+                    .map_err(|e| validate::borrow_error("mask_out", e))
+            })
             .transpose()?;
         let mut s_rw = s_a
             .as_ref()
-            .map(|a| a.try_readwrite().map_err(|e| borrow("shear_out", e)))
+            .map(|a| {
+                a.try_readwrite()
+                    .map_err(|e| validate::borrow_error("shear_out", e))
+            })
             .transpose()?;
         let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
         let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;

@@ -79,14 +79,15 @@ fn render_and_track<'py>(
     let rgb_a = out_array::<u8>("rgb_out", "uint8", rgb_out, &[keep_v.len(), p, h, w, 3])?;
     let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
     let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
-    let borrow = |name: &str, e: numpy::BorrowError| {
-        PyValueError::new_err(format!(
-            "{name}: {e} (arrays must be distinct and writeable)"
-        ))
-    };
-    let mut rgb_rw = rgb_a.try_readwrite().map_err(|e| borrow("rgb_out", e))?;
-    let mut mk_rw = mk_a.try_readwrite().map_err(|e| borrow("markers_out", e))?;
-    let mut st_rw = st_a.try_readwrite().map_err(|e| borrow("stats_out", e))?;
+    let mut rgb_rw = rgb_a
+        .try_readwrite()
+        .map_err(|e| validate::borrow_error("rgb_out", e))?;
+    let mut mk_rw = mk_a
+        .try_readwrite()
+        .map_err(|e| validate::borrow_error("markers_out", e))?;
+    let mut st_rw = st_a
+        .try_readwrite()
+        .map_err(|e| validate::borrow_error("stats_out", e))?;
     let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
     let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
     let st = st_rw.as_slice_mut().map_err(validate::value_error)?;

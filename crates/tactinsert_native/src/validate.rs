@@ -58,6 +58,13 @@ pub fn finite_f32(name: &str, values: &[f32]) -> PyResult<()> {
     }
 }
 
+/// The `ValueError` of an output array that cannot be borrowed for writing.
+pub fn borrow_error(name: &str, e: numpy::BorrowError) -> PyErr {
+    PyValueError::new_err(format!(
+        "{name}: {e} (arrays must be distinct and writeable)"
+    ))
+}
+
 /// Turns an error of a pure crate into a Python `ValueError`.
 pub fn value_error<E: std::fmt::Display>(e: E) -> PyErr {
     PyValueError::new_err(e.to_string())
