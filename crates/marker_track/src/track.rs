@@ -1339,7 +1339,7 @@ impl Tracker {
         let mut tracked = vec![false; n_frames * m];
         for k in 0..n_frames {
             let f = Frame::new(frame(k), self.width, self.height, channels)?;
-            self.track_next(
+            self.advance(
                 &f,
                 state,
                 &mut pos[k * m..(k + 1) * m],
@@ -1369,6 +1369,23 @@ impl Tracker {
                 tracked.len()
             )));
         }
+        if state.tracker_key != self.key() {
+            return Err(TrackError::ShapeMismatch(
+                "the state follows a sequence of another tracker (other reference markers)".into(),
+            ));
+        }
+        self.advance(f, state, cur, tracked)
+    }
+
+    /// [`Tracker::track_next`] without its checks (the callers made them).
+    fn advance(
+        &self,
+        f: &Frame,
+        state: &mut TrackState,
+        cur: &mut [[f32; 2]],
+        tracked: &mut [bool],
+    ) -> Result<(), TrackError> {
+        let m = self.n_markers();
         let (prev, vel) = (&mut state.prev, &mut state.vel);
         self.track_frame(f, prev, vel, cur, tracked)?;
         if self.cfg.recover_jumps && self.jump_suspected(prev, vel, cur, tracked) {

@@ -106,6 +106,26 @@ fn chunks_match_one_call() {
                 "chunks of {chunk} (slip since first {since_first}) differ from one call"
             );
         }
+        // Frame by frame (`track_next`), then analysed: the same positions and outputs.
+        let m = tracker.n_markers();
+        let mut state = tracker.new_state();
+        let (mut pos, mut tracked) = (vec![[0f32; 2]; n * m], vec![false; n * m]);
+        for k in 0..n {
+            let fk = Frame::new(&seq[k * fsize..(k + 1) * fsize], cfg.width, cfg.height, 3);
+            tracker
+                .track_next(
+                    &fk.unwrap(),
+                    &mut state,
+                    &mut pos[k * m..(k + 1) * m],
+                    &mut tracked[k * m..(k + 1) * m],
+                )
+                .unwrap();
+        }
+        let stepped = tracker.analyse(&pos, &tracked, n, false);
+        assert!(
+            bits(&stepped) == bits(&whole),
+            "frame by frame differs from one call"
+        );
     }
 }
 
@@ -160,6 +180,19 @@ fn chunk_errors() {
     let mut theirs = twin.new_state();
     assert!(tracker
         .track_chunk(&reference, 1, 3, &mut theirs, false)
+        .is_err());
+    // The same refusals frame by frame, and positions of the wrong length.
+    let m = tracker.n_markers();
+    let (mut cur, mut tr) = (vec![[0f32; 2]; m], vec![false; m]);
+    assert!(tracker
+        .track_next(&f, &mut foreign, &mut cur, &mut tr)
+        .is_err());
+    assert!(tracker
+        .track_next(&f, &mut theirs, &mut cur, &mut tr)
+        .is_err());
+    let mut fresh = tracker.new_state();
+    assert!(tracker
+        .track_next(&f, &mut fresh, &mut cur[..m - 1], &mut tr)
         .is_err());
     // Nothing was consumed by the failed calls.
     assert_eq!(state.frames_done, 0);

@@ -119,14 +119,13 @@ pub fn render_and_track(
     }
     // Each pad's outputs, split off so that pads can run on their own threads.
     let mut pads: Vec<PadOut<'_>> = (0..n_pads).map(|_| PadOut::default()).collect();
-    for (idx, (mk, st)) in out
-        .markers
-        .chunks_exact_mut(2 * m.max(1))
-        .zip(out.stats.iter_mut())
-        .enumerate()
-    {
-        pads[idx % n_pads].markers.push(mk);
+    for (idx, st) in out.stats.iter_mut().enumerate() {
         pads[idx % n_pads].stats.push(st);
+    }
+    if m > 0 {
+        for (idx, mk) in out.markers.chunks_exact_mut(2 * m).enumerate() {
+            pads[idx % n_pads].markers.push(mk);
+        }
     }
     for (j, img) in out.rgb.chunks_exact_mut(flen).enumerate() {
         pads[j % n_pads].rgb.push(img);
@@ -149,7 +148,7 @@ pub fn render_and_track(
             let idx = k * n_pads + p;
             let markers: &mut [f32] = match po.markers.get_mut(k) {
                 Some(mk) => mk,
-                None => &mut empty, // no markers at all
+                None => &mut empty, // a gel without markers
             };
             *po.stats[k] = renderer.render_frame(
                 object,
