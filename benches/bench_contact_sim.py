@@ -244,23 +244,22 @@ def frames_hash() -> str:
 
 
 def env_render_cpu(attempts: int) -> dict[str, float]:
-    """CPU time of the renders inside ``InsertionEnv.step`` (hole env, flow, random actions):
-    the env's own poses (mostly the grasped face over the whole pad), configs and call pattern
-    (serial renders, ``parallel=False``: process CPU time is the render's)."""
+    """Time of the renders inside ``InsertionEnv.step`` (hole env, flow, random actions): the
+    env's own poses (mostly the grasped face over the whole pad), configs and call pattern. The
+    env renders and tracks each frame in one pass (``GelSlimSim.render_and_track``, one thread);
+    the renderer's share is what that call reports as ``render_s`` (timed around each frame)."""
     from tactinsert.env import InsertionEnv
 
     calls: list[tuple[int, float]] = []
-    orig = GelSlimSim.render
+    orig = GelSlimSim.render_and_track
 
-    def timed(self, object_name, poses, grasp_poses, out=None, **kw):  # type: ignore[no-untyped-def]
-        c = time.process_time()
-        acq = orig(self, object_name, poses, grasp_poses, out, **kw)
-        calls.append(
-            (int(np.asarray(poses).shape[0] * np.asarray(poses).shape[1]), time.process_time() - c)
-        )
-        return acq
+    def timed(self, object_name, poses, *args, **kw):  # type: ignore[no-untyped-def]
+        acq, tracks = orig(self, object_name, poses, *args, **kw)
+        n = int(np.asarray(poses).shape[0] * np.asarray(poses).shape[1])
+        calls.append((n, float(acq.meta["render_s"])))
+        return acq, tracks
 
-    GelSlimSim.render = timed  # type: ignore[method-assign]
+    GelSlimSim.render_and_track = timed  # type: ignore[method-assign]
     try:
         env = InsertionEnv(env="hole", obs_mode="flow")
         rng = np.random.default_rng(0)
@@ -275,17 +274,18 @@ def env_render_cpu(attempts: int) -> dict[str, float]:
                 _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
                 done = term or trunc
     finally:
-        GelSlimSim.render = orig  # type: ignore[method-assign]
-    big = [c for n, c in calls if n > 2]  # the attempts' acquisitions (not reference frames)
-    frames = [n for n, _ in calls if n > 2]
-    ms = 1e3 * float(np.mean(big))
+        GelSlimSim.render_and_track = orig  # type: ignore[method-assign]
+    if not calls:
+        raise RuntimeError("the env made no acquisition (every step out of bounds?)")
+    ms = 1e3 * float(np.mean([c for _, c in calls]))
+    frames = calls[0][0]
     print(
-        f"env (hole, flow, {attempts} attempts): render {ms:.1f} CPU-ms per attempt "
-        f"({frames[0]} frames), {ms / frames[0]:.3f} CPU-ms/frame"
+        f"env (hole, flow, {attempts} attempts): render {ms:.1f} ms per attempt "
+        f"({frames} frames), {ms / frames:.3f} ms/frame"
     )
     return {
         "env_render_cpu_ms_per_attempt": round(ms, 2),
-        "env_render_cpu_ms_per_frame": round(ms / frames[0], 4),
+        "env_render_cpu_ms_per_frame": round(ms / frames, 4),
     }
 
 
