@@ -6,9 +6,7 @@
 #[path = "../tests/scene.rs"]
 mod scene;
 
-use contact_sim::FrameStats;
 use std::time::Instant;
-use tactile_pipeline::{render_and_track, Outputs};
 
 fn main() {
     let n: usize = std::env::var("N")
@@ -16,37 +14,16 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(40);
     let sc = scene::scene(30);
-    let r = &sc.renderer;
-    let (flen, m) = (r.frame_len(), r.n_markers());
-    let trackers: Vec<_> = sc.trackers.iter().collect();
-    let mut rgb = vec![0u8; sc.poses.len() * flen];
-    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
-    let mut stats = vec![FrameStats::default(); sc.poses.len()];
+    let mut b = scene::buffers(&sc);
     let (mut t_batch, mut t_fused) = (Vec::new(), Vec::new());
     for _ in 0..n {
         let t = Instant::now();
-        let a = scene::batch(&sc, &mut rgb, &mut markers, &mut stats);
+        let a = scene::batch(&sc, &mut b);
         t_batch.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
-        let out = Outputs {
-            markers: &mut markers,
-            stats: &mut stats,
-            keep: &[],
-            rgb: &mut [],
-        };
-        let (b, _) = render_and_track(
-            r,
-            sc.object,
-            &sc.poses,
-            &sc.grasps,
-            sc.key_base,
-            &trackers,
-            out,
-            false,
-        )
-        .unwrap();
+        let f = scene::fused(&sc, &mut b, &[], &mut [], false);
         t_fused.push(t.elapsed().as_secs_f64() * 1e3);
-        assert_eq!(a[0].tracked, b[0].tracked);
+        assert_eq!(a[0].tracked, f[0].tracked);
     }
     let med = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);

@@ -32,51 +32,29 @@ fn assert_same(a: &TrackOutput, b: &TrackOutput) {
 #[test]
 fn fused_equals_render_then_track() {
     let sc = scene::scene(FRAMES);
-    let r = &sc.renderer;
-    let (flen, m) = (r.frame_len(), r.n_markers());
-    let mut rgb = vec![0u8; sc.poses.len() * flen];
-    let mut markers = vec![0f32; sc.poses.len() * 2 * m];
-    let mut stats = vec![FrameStats::default(); sc.poses.len()];
-    let tracked = scene::batch(&sc, &mut rgb, &mut markers, &mut stats);
+    let flen = sc.renderer.frame_len();
+    let mut want = scene::buffers(&sc);
+    let tracked = scene::batch(&sc, &mut want);
     // The grid moves (the check would be empty otherwise).
     assert!(tracked[0].mean_shift.iter().any(|v| v.abs() > 1.0));
-    let trackers: Vec<_> = sc.trackers.iter().collect();
     let keep = [0usize, 3, 29];
     for parallel in [false, true] {
+        let mut got = scene::buffers(&sc);
         let mut kept = vec![0u8; keep.len() * 2 * flen];
-        let mut mk = vec![0f32; sc.poses.len() * 2 * m];
-        let mut st = vec![FrameStats::default(); sc.poses.len()];
-        let out = Outputs {
-            markers: &mut mk,
-            stats: &mut st,
-            keep: &keep,
-            rgb: &mut kept,
-        };
-        let got = render_and_track(
-            r,
-            sc.object,
-            &sc.poses,
-            &sc.grasps,
-            sc.key_base,
-            &trackers,
-            out,
-            parallel,
-        )
-        .unwrap()
-        .0;
-        assert_eq!(bits(&mk), bits(&markers));
-        assert_eq!(st, stats);
+        let outs = scene::fused(&sc, &mut got, &keep, &mut kept, parallel);
+        assert_eq!(bits(&got.markers), bits(&want.markers));
+        assert_eq!(got.stats, want.stats);
         for (j, &k) in keep.iter().enumerate() {
             for p in 0..2 {
-                let want = &rgb[(k * 2 + p) * flen..(k * 2 + p + 1) * flen];
+                let frame = &want.rgb[(k * 2 + p) * flen..(k * 2 + p + 1) * flen];
                 assert!(
-                    kept[(j * 2 + p) * flen..(j * 2 + p + 1) * flen] == *want,
+                    kept[(j * 2 + p) * flen..(j * 2 + p + 1) * flen] == *frame,
                     "frame {k}"
                 );
             }
         }
-        assert_eq!(got.len(), 2);
-        for (a, b) in got.iter().zip(&tracked) {
+        assert_eq!(outs.len(), 2);
+        for (a, b) in outs.iter().zip(&tracked) {
             assert_same(a, b);
         }
     }

@@ -5,6 +5,7 @@ use contact_sim::geometry::pose_from_array;
 use contact_sim::{FrameOut, FrameStats, Pose, Renderer, SensorConfig};
 use marker_track::{track_acquisition, Frame, TrackOutput, Tracker, TrackerConfig};
 use nalgebra::Translation3;
+use tactile_pipeline::{render_and_track, Outputs};
 
 pub struct Scene {
     pub renderer: Renderer,
@@ -85,13 +86,9 @@ pub fn scene(n_frames: usize) -> Scene {
 }
 
 /// The path `render_and_track` replaces: `Renderer::render_batch` of the whole acquisition
-/// into `rgb` (`(F, P, H, W, 3)`), `markers` and `stats`, then `track_acquisition` over it.
-pub fn batch(
-    sc: &Scene,
-    rgb: &mut [u8],
-    markers: &mut [f32],
-    stats: &mut [FrameStats],
-) -> Vec<TrackOutput> {
+/// into `b` (frames `(F, P, H, W, 3)`), then `track_acquisition` over it.
+pub fn batch(sc: &Scene, b: &mut Buffers) -> Vec<TrackOutput> {
+    let (rgb, markers, stats) = (&mut b.rgb, &mut b.markers, &mut b.stats);
     let r = &sc.renderer;
     let (flen, m) = (r.frame_len(), r.n_markers());
     let outs = rgb
@@ -117,4 +114,51 @@ pub fn batch(
     let trackers: Vec<_> = sc.trackers.iter().collect();
     let n_frames = sc.poses.len() / sc.grasps.len();
     track_acquisition(rgb, n_frames, 3, &trackers).unwrap()
+}
+
+/// Buffers for a whole acquisition of `sc`: frames, true markers, statistics.
+pub struct Buffers {
+    pub rgb: Vec<u8>,
+    pub markers: Vec<f32>,
+    pub stats: Vec<FrameStats>,
+}
+
+pub fn buffers(sc: &Scene) -> Buffers {
+    let (n, r) = (sc.poses.len(), &sc.renderer);
+    Buffers {
+        rgb: vec![0u8; n * r.frame_len()],
+        markers: vec![0f32; n * 2 * r.n_markers()],
+        stats: vec![FrameStats::default(); n],
+    }
+}
+
+/// `render_and_track` of `sc` into `b`'s markers and statistics, the frames at `keep` into
+/// `kept`.
+pub fn fused(
+    sc: &Scene,
+    b: &mut Buffers,
+    keep: &[usize],
+    kept: &mut [u8],
+    parallel: bool,
+) -> Vec<TrackOutput> {
+    let trackers: Vec<_> = sc.trackers.iter().collect();
+    let out = Outputs {
+        markers: &mut b.markers,
+        stats: &mut b.stats,
+        keep,
+        rgb: kept,
+    };
+    let r = &sc.renderer;
+    render_and_track(
+        r,
+        sc.object,
+        &sc.poses,
+        &sc.grasps,
+        sc.key_base,
+        &trackers,
+        out,
+        parallel,
+    )
+    .unwrap()
+    .0
 }
