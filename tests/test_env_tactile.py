@@ -166,12 +166,20 @@ def test_keep_rgb_keeps_what_is_asked_and_changes_no_observation() -> None:
     assert np.array_equal(obs["auto"], obs["all"]) and np.array_equal(obs["observed"], obs["all"])
     auto = envs["auto"].last_attempt
     assert auto.reading.rgb.shape[0] == 0 and len(auto.reading.rgb_frames) == 0
-    with pytest.raises(ValueError, match="kept the pixels of frames"):
+    with pytest.raises(ValueError, match="the reading kept no block averages"):
         envs["auto"].observation_for(auto, "rgb")
     observed, full = envs["observed"].last_attempt, envs["all"].last_attempt
     assert observed.reading.rgb.shape[0] == 12 and full.reading.rgb_frames is None
     rgb = envs["observed"].observation_for(observed, "rgb")
     assert np.array_equal(rgb, envs["all"].observation_for(full, "rgb"))
+    # The sensor's block averages are OpenCV's INTER_AREA resize of the kept frames.
+    frames = observed.reading.rgb
+    for f, p in [(0, 0), (5, 1), (11, 0)]:
+        want = cv2.resize(frames[f, p], (64, 48), interpolation=cv2.INTER_AREA)
+        assert np.array_equal(observed.reading.rgb_small[f, p], want)
+        assert np.array_equal(rgb[f, 3 * p : 3 * p + 3], want.transpose(2, 0, 1))
+    with pytest.raises(ValueError, match="kept the pixels of frames"):
+        observed.reading.rgb_at(np.array([12]))  # only the 12 read frames (0-11) are kept
     with pytest.raises(ValueError, match="keep_rgb: expected one of"):
         InsertionEnv(keep_rgb="some", **kw)
 

@@ -118,6 +118,13 @@ def observation_space(obs_mode: str) -> spaces.Box:
     raise ValueError(f"obs_mode: expected one of {OBS_MODES}, got {obs_mode!r}")
 
 
+def rgb_block(height: int, width: int) -> int:
+    """The block side that area-downsamples a frame to ``RGB_SIZE`` (0 if none does: the rgb
+    observation then resizes with OpenCV)."""
+    k = height // RGB_SIZE[0]
+    return k if k > 0 and (height, width) == (k * RGB_SIZE[0], k * RGB_SIZE[1]) else 0
+
+
 def frame_indices(n: int = 30, keep: int = FRAMES_KEPT) -> np.ndarray:
     """The paper's 30-to-12 frame subsampling (marker_track's ``subsample_indices``)."""
     try:
@@ -234,16 +241,20 @@ class InsertionEnv(gym.Env):
         if sensor is None and needs_tactile:
             from tactinsert.sensors import SimGelSlimPair
 
+            sensor_cfg = sensor_config_for(cfg.physics, cfg.sensor_config)
             observed = tuple(int(i) for i in self._frame_idx)
             keep = {"all": None, "observed": observed}.get(
                 cfg.keep_rgb, observed if cfg.obs_mode == "rgb" else ()
             )
             sensor = SimGelSlimPair(
-                sensor_config_for(cfg.physics, cfg.sensor_config),
+                sensor_cfg,
                 seed=self._sensor_seed,
                 tracker_config=cfg.tracker_config,
                 detector=cfg.blocked_detector,
                 keep_rgb=keep,
+                # the rgb observation's block averages, made while each frame is in cache
+                small_factor=rgb_block(*sensor_cfg.image_size),
+                keep_full=cfg.keep_rgb != "auto",
             )
         self.sensor = sensor
         kept = None if cfg.render_all_frames else tuple(int(i) for i in self._frame_idx)
@@ -377,6 +388,10 @@ class InsertionEnv(gym.Env):
                 raise RuntimeError(f"tracker flow grid {flow.shape[2:4]} != {FLOW_GRID}")
             obs = flow.transpose(0, 1, 4, 2, 3).reshape(FRAMES_KEPT, 4, *FLOW_GRID)
             return np.clip(np.nan_to_num(obs), -FLOW_LIMIT, FLOW_LIMIT).astype(np.float32)
+        small = reading.rgb_small
+        if small is not None and small.shape[-3:-1] == RGB_SIZE:  # averaged by the sensor
+            pix = reading.rgb_at(self._obs_idx, small=True)  # (12, P, 48, 64, 3)
+            return np.ascontiguousarray(pix.transpose(0, 1, 4, 2, 3).reshape(space.shape))
         import cv2
 
         rgb = reading.rgb_at(self._obs_idx)  # (12, P, H, W, 3)

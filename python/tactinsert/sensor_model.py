@@ -167,6 +167,8 @@ class Acquisition:
     contact_mask: np.ndarray | None = None
     shear: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    # the kept frames averaged over blocks (``render_and_track``'s ``small_factor``), or None
+    rgb_small: np.ndarray | None = None
 
 
 def _as_poses(name: str, a: Any, ndim: int) -> np.ndarray:
@@ -289,6 +291,8 @@ class GelSlimSim:
         keep: Sequence[int] | np.ndarray = (),
         out: np.ndarray | None = None,
         *,
+        keep_full: bool = True,
+        small_factor: int = 0,
         parallel: bool = False,
     ) -> tuple[Acquisition, list[dict[str, np.ndarray]]]:
         """``render`` with pad p's frames tracked by ``trackers[p]`` (a tracker's native core,
@@ -296,7 +300,9 @@ class GelSlimSim:
         same frames, and the tracking ``tracking.track_acquisition`` gives over them, bit for
         bit, without writing every frame to memory and reading it back. Only the frames at the
         increasing indices ``keep`` are in the acquisition's ``rgb`` (K, P, H, W, 3) (``out``:
-        an optional preallocated one). Returns the acquisition (its ``meta`` has the seconds
+        an optional preallocated one; none with ``keep_full=False``) and, with ``small_factor``
+        f, averaged over f x f blocks in ``rgb_small`` (K, P, H / f, W / f, 3), the pixels of
+        ``cv2.resize(..., INTER_AREA)``. Returns the acquisition (its ``meta`` has the seconds
         spent rendering and tracking, ``render_s`` and ``track_s``) and one tracking dict per
         pad (``tracking.TrackResult`` fields)."""
         get_object(object_name)
@@ -305,9 +311,15 @@ class GelSlimSim:
         grasp_poses = _as_poses("grasp_poses", grasp_poses, 2)
         keep_a = np.asarray(keep, dtype=np.int64).reshape(-1)
         h, w = self.image_size
-        shape = (len(keep_a), p, h, w, 3)
+        shape = (len(keep_a) if keep_full else 0, p, h, w, 3)
         if out is None or out.shape != shape:
             out = np.empty(shape, np.uint8)
+        small = None
+        if small_factor:
+            k = int(small_factor)
+            if k <= 0 or h % k or w % k:
+                raise ValueError(f"small_factor: expected a divisor of {h}x{w}, got {k}")
+            small = np.empty((len(keep_a), p, h // k, w // k, 3), np.uint8)
         markers = np.empty((f, p, self.n_markers, 2), np.float32)
         stats = np.empty((f, p, 8), np.float64)
         key = self._next_key(f * p, None)
@@ -319,12 +331,15 @@ class GelSlimSim:
             key,
             list(trackers),
             keep_a,
-            out,
+            out if keep_full else None,
             markers,
             stats,
             parallel,
+            small,
+            int(small_factor),
         )
         acq = self._acquisition(object_name, key, out, markers, stats)
+        acq.rgb_small = small
         acq.meta.update(render_s=render_s, track_s=track_s)
         return acq, tracks
 

@@ -54,23 +54,33 @@ class TactileReading:
     reference_markers: np.ndarray | None = None  # (M, 2) their rest positions (sim only)
     render_s: float = 0.0
     track_s: float = 0.0
-    # indices (K,) of the F frames that ``rgb`` holds (K of them); None: all F
+    # indices (K,) of the F frames that ``rgb`` and ``rgb_small`` hold; None: all F
     rgb_frames: np.ndarray | None = None
+    # (K, P, h, w, 3) uint8, those frames averaged over blocks (SimGelSlimPair small_factor)
+    rgb_small: np.ndarray | None = None
 
-    def rgb_at(self, frames: np.ndarray) -> np.ndarray:
-        """The pixels of the frames at positions ``frames`` (of the F read), (len, P, H, W, 3);
-        ValueError if the reading did not keep them (``rgb_frames``)."""
+    def rgb_at(self, frames: np.ndarray, small: bool = False) -> np.ndarray:
+        """The pixels of the frames at positions ``frames`` (of the F read), (len, P, H, W, 3),
+        or with ``small`` their block averages from ``rgb_small``; ValueError if the reading did
+        not keep them (``rgb_frames``)."""
         frames = np.asarray(frames, dtype=np.int64)
+        pixels = self.rgb_small if small else self.rgb
+        what = "block averages" if small else "pixels"
+        if pixels is None or (len(pixels) == 0 and len(frames) > 0):
+            raise ValueError(
+                f"frames {frames.tolist()}: the reading kept no {what} (SimGelSlimPair "
+                "keep_rgb / small_factor; the env's keep_rgb)"
+            )
         if self.rgb_frames is None:
-            return np.asarray(self.rgb)[frames]
+            return np.asarray(pixels)[frames]
         kept = np.asarray(self.rgb_frames, dtype=np.int64)
         pos = np.searchsorted(kept, frames)
         if (pos >= len(kept)).any() or (kept[np.minimum(pos, len(kept) - 1)] != frames).any():
             raise ValueError(
-                f"frames {frames.tolist()}: the reading kept the pixels of frames "
+                f"frames {frames.tolist()}: the reading kept the {what} of frames "
                 f"{kept.tolist()} only (SimGelSlimPair keep_rgb; the env's keep_rgb)"
             )
-        return np.asarray(self.rgb)[pos]
+        return np.asarray(pixels)[pos]
 
     @property
     def slipped(self) -> bool:
@@ -282,8 +292,11 @@ class SimGelSlimPair:
     acquisition and then tracking it, bit for bit). ``keep_rgb`` says which frames' pixels a
     reading keeps: None (default) all, or the indices of the window's frames to keep (an empty
     tuple: none; the env keeps only what its observation needs); ``TactileReading.rgb_frames``
-    says which they are. The ``rgb`` of a reading is a buffer that the next ``read`` overwrites
-    (copy it to keep it). ``parallel`` (off by default) runs the two pads on their own threads.
+    says which they are. ``small_factor`` f > 0 also keeps them averaged over f x f blocks
+    (``TactileReading.rgb_small``, the pixels of ``cv2.resize(..., INTER_AREA)``), and
+    ``keep_full=False`` keeps only those. The ``rgb`` of a reading is a buffer that the next
+    ``read`` overwrites (copy it to keep it). ``parallel`` (off by default) runs the two pads on
+    their own threads.
     """
 
     n_pads = 2
@@ -296,6 +309,8 @@ class SimGelSlimPair:
         parallel: bool = False,
         detector: BlockedDetector | None = None,
         keep_rgb: Sequence[int] | None = None,
+        small_factor: int = 0,
+        keep_full: bool = True,
     ) -> None:
         from tactinsert.sensor_model import GelSlimSim
 
@@ -304,6 +319,8 @@ class SimGelSlimPair:
         self.tracker_config = tracker_config
         self.detector = detector or BlockedDetector()
         self.keep_rgb = None if keep_rgb is None else tuple(int(i) for i in keep_rgb)
+        self.small_factor = int(small_factor)
+        self.keep_full = bool(keep_full)
         self.sim = GelSlimSim(config, seed=seed)
         self._object: str | None = None
         self._grasp: np.ndarray | None = None
@@ -355,7 +372,15 @@ class SimGelSlimPair:
         cores = [t.core for t in path.trackers]
         t_call = time.perf_counter()
         acq, tracks = self.sim.render_and_track(
-            self._object, poses, self._grasp, cores, keep, out=self._buf, parallel=self.parallel
+            self._object,
+            poses,
+            self._grasp,
+            cores,
+            keep,
+            out=self._buf,
+            keep_full=self.keep_full,
+            small_factor=self.small_factor,
+            parallel=self.parallel,
         )
         self._buf = acq.rgb
         t0 = time.perf_counter()
@@ -373,6 +398,7 @@ class SimGelSlimPair:
             reference_markers=acq.reference_markers,
             render_s=render_s,
             rgb_frames=rgb_frames,
+            rgb_small=acq.rgb_small,
         )
         reading.track_s += acq.meta["track_s"]
         return reading

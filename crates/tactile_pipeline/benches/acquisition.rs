@@ -18,7 +18,7 @@ fn benches(c: &mut Criterion) {
         it.iter(|| black_box(scene::batch(&sc, &mut b)))
     });
     group.bench_function("render_and_track", |it| {
-        it.iter(|| black_box(scene::fused(&sc, &mut b, &[], &mut [], false)))
+        it.iter(|| black_box(scene::fused(&sc, &mut b, &[], &mut [], (&mut [], 0), false)))
     });
     group.finish();
 }

@@ -21,7 +21,7 @@ fn main() {
         let a = scene::batch(&sc, &mut b);
         t_batch.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
-        let f = scene::fused(&sc, &mut b, &[], &mut [], false);
+        let f = scene::fused(&sc, &mut b, &[], &mut [], (&mut [], 0), false);
         t_fused.push(t.elapsed().as_secs_f64() * 1e3);
         assert_eq!(a[0].tracked, f[0].tracked);
     }

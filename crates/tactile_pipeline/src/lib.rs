@@ -46,8 +46,64 @@ pub struct Outputs<'a> {
     pub stats: &'a mut [FrameStats],
     /// Frames to copy out, increasing indices into the `F` frames.
     pub keep: &'a [usize],
-    /// `(keep.len(), P, H, W, 3)` the kept frames' pixels.
+    /// `(keep.len(), P, H, W, 3)` the kept frames' pixels, or empty (none).
     pub rgb: &'a mut [u8],
+    /// `(keep.len(), P, H / f, W / f, 3)` the kept frames averaged over blocks of
+    /// `small_factor` (f) pixels square ([`downsample_area`]), or empty (none).
+    pub small: &'a mut [u8],
+    pub small_factor: usize,
+}
+
+/// `dst` = `src` (`h x w x 3` bytes) averaged over `k x k` blocks (`h / k x w / k x 3`), rounded
+/// as OpenCV's `cv2.resize(..., INTER_AREA)` does for an integer factor: the block's sum as f32
+/// times `1 / k^2` in f32, rounded half to even. `k` must divide `w` and `h`.
+pub fn downsample_area(src: &[u8], w: usize, h: usize, k: usize, dst: &mut [u8]) {
+    let (sw, sh) = (w / k, h / k);
+    assert!(k > 0 && sw * k == w && sh * k == h && src.len() == w * h * 3);
+    assert_eq!(dst.len(), sw * sh * 3);
+    let scale = 1.0f32 / (k * k) as f32;
+    // Per output row: the k source rows summed column by column (a loop that vectorises),
+    // then each block's k columns; integer sums, so the order does not matter.
+    let mut acc = vec![0u32; w * 3];
+    for (j, out) in dst.chunks_exact_mut(sw * 3).enumerate() {
+        acc.fill(0);
+        for row in src[j * k * w * 3..(j + 1) * k * w * 3].chunks_exact(w * 3) {
+            add_row(&mut acc, row);
+        }
+        for (o, block) in out.chunks_exact_mut(3).zip(acc.chunks_exact(k * 3)) {
+            let mut s = [0u32; 3];
+            for px in block.chunks_exact(3) {
+                s[0] += px[0];
+                s[1] += px[1];
+                s[2] += px[2];
+            }
+            for (o, s) in o.iter_mut().zip(s) {
+                *o = (s as f32 * scale).round_ties_even().min(255.0) as u8;
+            }
+        }
+    }
+}
+
+/// `acc[x] += row[x]`, with AVX2 where the CPU has it.
+fn add_row(acc: &mut [u32], row: &[u8]) {
+    #[inline(always)]
+    fn plain(acc: &mut [u32], row: &[u8]) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v as u32;
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(acc: &mut [u32], row: &[u8]) {
+            plain(acc, row)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { avx2(acc, row) };
+        }
+    }
+    plain(acc, row)
 }
 
 /// Renders `F x P` frames of `object` at `poses` (frame-major, `F * P` of them; each pad's
@@ -110,11 +166,27 @@ pub fn render_and_track(
             out.keep
         ));
     }
-    if out.rgb.len() != out.keep.len() * n_pads * flen {
+    let n_kept = out.keep.len() * n_pads;
+    if !out.rgb.is_empty() && out.rgb.len() != n_kept * flen {
         return shape(format!(
-            "rgb must hold {} frames of {flen} bytes, holds {} bytes",
-            out.keep.len() * n_pads,
+            "rgb must hold {n_kept} frames of {flen} bytes (or none), holds {} bytes",
             out.rgb.len()
+        ));
+    }
+    let k = out.small_factor;
+    let slen = match (w.checked_div(k), h.checked_div(k)) {
+        (Some(sw), Some(sh)) => sw * sh * 3,
+        _ => 0,
+    };
+    if !out.small.is_empty() && (k == 0 || w % k != 0 || h % k != 0) {
+        return shape(format!(
+            "small_factor: expected a divisor of the {w}x{h} frame, got {k}"
+        ));
+    }
+    if !out.small.is_empty() && out.small.len() != n_kept * slen {
+        return shape(format!(
+            "small must hold {n_kept} frames of {slen} bytes (or none), holds {} bytes",
+            out.small.len()
         ));
     }
     // Each pad's outputs, split off so that pads can run on their own threads.
@@ -130,6 +202,12 @@ pub fn render_and_track(
     for (j, img) in out.rgb.chunks_exact_mut(flen).enumerate() {
         pads[j % n_pads].rgb.push(img);
     }
+    if slen > 0 {
+        for (j, img) in out.small.chunks_exact_mut(slen).enumerate() {
+            pads[j % n_pads].small.push(img);
+        }
+    }
+    let small_factor = k;
     type PadResult = Result<(TrackOutput, Timings), PipelineError>;
     let job = |(p, mut po): (usize, PadOut<'_>)| -> PadResult {
         let t = trackers[p];
@@ -140,7 +218,7 @@ pub fn render_and_track(
         let tm = t.n_markers();
         let mut pos = vec![[0f32; 2]; n_frames * tm];
         let mut tracked = vec![false; n_frames * tm];
-        let mut kept = out.keep.iter().zip(po.rgb.iter_mut()).peekable();
+        let mut kept = out.keep.iter().enumerate().peekable();
         let mut empty: [f32; 0] = [];
         let mut time = Timings::default();
         for k in 0..n_frames {
@@ -173,8 +251,13 @@ pub fn render_and_track(
                 &mut tracked[k * tm..(k + 1) * tm],
             )?;
             let t2 = Instant::now();
-            if let Some((_, dst)) = kept.next_if(|(&j, _)| j == k) {
-                dst.copy_from_slice(&buf);
+            if let Some((j, _)) = kept.next_if(|(_, &kk)| kk == k) {
+                if let Some(dst) = po.rgb.get_mut(j) {
+                    dst.copy_from_slice(&buf);
+                }
+                if let Some(dst) = po.small.get_mut(j) {
+                    downsample_area(&buf, w, h, small_factor, dst);
+                }
             }
             time.render_s += (t1 - t0).as_secs_f64();
             time.track_s += (t2 - t1).as_secs_f64();
@@ -221,6 +304,7 @@ struct PadOut<'a> {
     markers: Vec<&'a mut [f32]>,
     stats: Vec<&'a mut FrameStats>,
     rgb: Vec<&'a mut [u8]>,
+    small: Vec<&'a mut [u8]>,
 }
 
 /// This crate's version.

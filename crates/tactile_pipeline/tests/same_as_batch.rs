@@ -5,7 +5,7 @@ mod scene;
 
 use contact_sim::FrameStats;
 use marker_track::TrackOutput;
-use tactile_pipeline::{render_and_track, Outputs, PipelineError};
+use tactile_pipeline::{downsample_area, render_and_track, Outputs, PipelineError};
 
 const FRAMES: usize = 30;
 
@@ -41,7 +41,9 @@ fn fused_equals_render_then_track() {
     for parallel in [false, true] {
         let mut got = scene::buffers(&sc);
         let mut kept = vec![0u8; keep.len() * 2 * flen];
-        let outs = scene::fused(&sc, &mut got, &keep, &mut kept, parallel);
+        let slen = 48 * 64 * 3;
+        let mut small = vec![0u8; keep.len() * 2 * slen];
+        let outs = scene::fused(&sc, &mut got, &keep, &mut kept, (&mut small, 10), parallel);
         assert_eq!(bits(&got.markers), bits(&want.markers));
         assert_eq!(got.stats, want.stats);
         for (j, &k) in keep.iter().enumerate() {
@@ -51,6 +53,9 @@ fn fused_equals_render_then_track() {
                     kept[(j * 2 + p) * flen..(j * 2 + p + 1) * flen] == *frame,
                     "frame {k}"
                 );
+                let mut want_small = vec![0u8; slen];
+                downsample_area(frame, 640, 480, 10, &mut want_small);
+                assert!(small[(j * 2 + p) * slen..(j * 2 + p + 1) * slen] == *want_small);
             }
         }
         assert_eq!(outs.len(), 2);
@@ -75,6 +80,8 @@ fn inconsistent_sizes_are_errors_not_panics() {
             stats: &mut st,
             keep,
             rgb: &mut rgb,
+            small: &mut [],
+            small_factor: 0,
         };
         render_and_track(
             r,
@@ -90,6 +97,27 @@ fn inconsistent_sizes_are_errors_not_panics() {
     let full = sc.poses.len() * 2 * m;
     let flen = r.frame_len();
     assert!(run(&[], full, 0, 2).is_ok());
+    // A small output whose factor does not divide the frame, or of the wrong size.
+    for (factor, n) in [(7usize, 2 * (480 / 7) * (640 / 7) * 3), (10, 48 * 64 * 3)] {
+        let mut mk = vec![0f32; full];
+        let mut st = vec![FrameStats::default(); sc.poses.len()];
+        let mut small = vec![0u8; n];
+        let out = Outputs {
+            markers: &mut mk,
+            stats: &mut st,
+            keep: &[0],
+            rgb: &mut [],
+            small: &mut small,
+            small_factor: factor,
+        };
+        let res = render_and_track(
+            r, sc.object, &sc.poses, &sc.grasps, 0, &trackers, out, false,
+        );
+        assert!(
+            matches!(res, Err(PipelineError::Shape(_))),
+            "factor {factor}"
+        );
+    }
     for res in [
         run(&[], full, 0, 1),            // one tracker for two pads
         run(&[], full - 2, 0, 2),        // markers too short
@@ -103,4 +131,26 @@ fn inconsistent_sizes_are_errors_not_panics() {
             res.err()
         );
     }
+}
+
+/// The block mean with OpenCV's rounding: f32 sum times 1 / k^2, ties to even.
+#[test]
+fn downsample_area_rounds_as_opencv() {
+    let (w, h, k) = (20usize, 10usize, 10usize);
+    let mut src = vec![0u8; w * h * 3];
+    // Left block: channel sums 50 (0.5 -> 0), 150 (1.5 -> 2), 25,500 (255); right block: 7 each.
+    for y in 0..h {
+        for x in 0..w {
+            let px = &mut src[(y * w + x) * 3..(y * w + x) * 3 + 3];
+            if x < k {
+                let one = (y * k + x < 50) as u8;
+                px.copy_from_slice(&[one, one * 3, 255]);
+            } else {
+                px.copy_from_slice(&[7, 7, 7]);
+            }
+        }
+    }
+    let mut dst = vec![0u8; 2 * 3];
+    downsample_area(&src, w, h, k, &mut dst);
+    assert_eq!(dst, [0, 2, 255, 7, 7, 7]);
 }

@@ -133,12 +133,13 @@ pub fn buffers(sc: &Scene) -> Buffers {
 }
 
 /// `render_and_track` of `sc` into `b`'s markers and statistics, the frames at `keep` into
-/// `kept`.
+/// `kept` and, downsampled by `small.1`, into `small.0`.
 pub fn fused(
     sc: &Scene,
     b: &mut Buffers,
     keep: &[usize],
     kept: &mut [u8],
+    small: (&mut [u8], usize),
     parallel: bool,
 ) -> Vec<TrackOutput> {
     let trackers: Vec<_> = sc.trackers.iter().collect();
@@ -147,6 +148,8 @@ pub fn fused(
         stats: &mut b.stats,
         keep,
         rgb: kept,
+        small: small.0,
+        small_factor: small.1,
     };
     let r = &sc.renderer;
     render_and_track(

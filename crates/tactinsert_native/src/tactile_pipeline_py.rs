@@ -15,13 +15,14 @@ use tactile_pipeline::Outputs;
 /// Renders frames (F, P) of `object` at `poses` (F, P, 7), stuck since `grasp_poses` (P, 7),
 /// with the noise keys of `GelSlimRenderer.render` from `key_base`, and tracks pad p's frames
 /// with `trackers[p]`; the frames at the increasing indices `keep` (K,) int64 go to `rgb_out`
-/// (K, P, H, W, 3) uint8, the true markers to `markers_out` (F, P, M, 2) float32 and the
-/// statistics to `stats_out` (F, P, 8) float64. Returns one tracking dict per pad, as
-/// `track_acquisition` over the rendered frames would (bit for bit), and the seconds spent
-/// rendering and tracking.
+/// (K, P, H, W, 3) uint8 (if given) and, averaged over blocks of `small_factor` pixels square
+/// as `cv2.resize(..., INTER_AREA)`, to `small_out` (K, P, H / f, W / f, 3) uint8 (if given);
+/// the true markers go to `markers_out` (F, P, M, 2) float32 and the statistics to
+/// `stats_out` (F, P, 8) float64. Returns one tracking dict per pad, as `track_acquisition`
+/// over the rendered frames would (bit for bit), and the seconds spent rendering and tracking.
 #[pyfunction]
 #[pyo3(signature = (renderer, object, poses, grasp_poses, key_base, trackers, keep, rgb_out,
-                    markers_out, stats_out, parallel=false))]
+                    markers_out, stats_out, parallel=false, small_out=None, small_factor=0))]
 #[allow(clippy::too_many_arguments)]
 fn render_and_track<'py>(
     py: Python<'py>,
@@ -32,10 +33,12 @@ fn render_and_track<'py>(
     key_base: u64,
     trackers: Vec<PyRef<'py, PyTracker>>,
     keep: &Bound<'py, PyAny>,
-    rgb_out: &Bound<'py, PyAny>,
+    rgb_out: Option<&Bound<'py, PyAny>>,
     markers_out: &Bound<'py, PyAny>,
     stats_out: &Bound<'py, PyAny>,
     parallel: bool,
+    small_out: Option<&Bound<'py, PyAny>>,
+    small_factor: usize,
 ) -> PyResult<(Vec<Bound<'py, PyDict>>, f64, f64)> {
     let r = &renderer.inner;
     let obj = r
@@ -76,21 +79,52 @@ fn render_and_track<'py>(
             )));
         }
     }
-    let rgb_a = out_array::<u8>("rgb_out", "uint8", rgb_out, &[keep_v.len(), p, h, w, 3])?;
+    let k = keep_v.len();
+    let rgb_a = rgb_out
+        .map(|o| out_array::<u8>("rgb_out", "uint8", o, &[k, p, h, w, 3]))
+        .transpose()?;
+    let sf = small_factor;
+    if small_out.is_some() && (sf == 0 || h % sf != 0 || w % sf != 0) {
+        return Err(PyValueError::new_err(format!(
+            "small_factor: expected a divisor of the {h}x{w} frame, got {sf}"
+        )));
+    }
+    let small_a = small_out
+        .map(|o| out_array::<u8>("small_out", "uint8", o, &[k, p, h / sf, w / sf, 3]))
+        .transpose()?;
     let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
     let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
     let mut rgb_rw = rgb_a
-        .try_readwrite()
-        .map_err(|e| validate::borrow_error("rgb_out", e))?;
+        .as_ref()
+        .map(|a| {
+            a.try_readwrite()
+                .map_err(|e| validate::borrow_error("rgb_out", e))
+        })
+        .transpose()?;
+    let mut small_rw = small_a
+        .as_ref()
+        .map(|a| {
+            a.try_readwrite()
+                .map_err(|e| validate::borrow_error("small_out", e))
+        })
+        .transpose()?;
     let mut mk_rw = mk_a
         .try_readwrite()
         .map_err(|e| validate::borrow_error("markers_out", e))?;
     let mut st_rw = st_a
         .try_readwrite()
         .map_err(|e| validate::borrow_error("stats_out", e))?;
-    let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
+    let rgb: &mut [u8] = match rgb_rw.as_mut() {
+        Some(a) => a.as_slice_mut().map_err(validate::value_error)?,
+        None => &mut [],
+    };
+    let small: &mut [u8] = match small_rw.as_mut() {
+        Some(a) => a.as_slice_mut().map_err(validate::value_error)?,
+        None => &mut [],
+    };
     let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
     let st = st_rw.as_slice_mut().map_err(validate::value_error)?;
+    let small_rw_given = small_a.is_some();
     let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
     let mut stats = vec![FrameStats::default(); f * p];
     let (outs, time) = py
@@ -100,6 +134,8 @@ fn render_and_track<'py>(
                 stats: &mut stats,
                 keep: &keep_v,
                 rgb,
+                small,
+                small_factor: if small_rw_given { sf } else { 0 },
             };
             tactile_pipeline::render_and_track(
                 r, obj, &pose_v, &grasp_v, key_base, &refs, out, parallel,
