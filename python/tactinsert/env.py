@@ -36,9 +36,11 @@ The sensor's gel/object friction is the grasp's (``sensor_config_for``): the gel
 traction at which the grasp slips.
 ``render_all_frames=False`` renders and tracks only the 12 kept frames (2.5x faster).
 ``keep_rgb`` says which frames' pixels the attempt's reading keeps (``info`` never holds them):
-``"auto"`` what the observation needs (the 12 observed frames in ``rgb`` mode, none otherwise:
-each frame is tracked while still in cache and not written out), ``"observed"`` the 12
-(``observation_for(res, "rgb")`` in any mode, as the probe does), ``"all"`` every frame.
+``"auto"`` what the observation needs (in ``rgb`` mode only the 12 observed frames' 10 x 10
+block averages, the pixels of ``cv2.resize(..., INTER_AREA)``, made while each frame is in
+cache; none otherwise: each frame is tracked while in cache and not written out),
+``"observed"`` the 12 (``observation_for(res, "rgb")`` in any mode, as the probe does), ``"all"``
+every frame.
 
 Vector envs: ``gym.make_vec("tactinsert/Insertion-v0", num_envs=N, vectorization_mode="async",
 vector_kwargs={"context": "spawn"})``. Use "spawn" (or "forkserver"): forking a process whose
@@ -179,8 +181,9 @@ class EnvConfig:
     randomize_sensor: bool = False  # a SensorConfig.randomized(rng) per seeded reset
     render_all_frames: bool = True  # False: render/track only the 12 kept frames (faster)
     # which frames' pixels a reading keeps (every frame is rendered and tracked either way):
-    # "auto" what the observation needs (the 12 observed frames in rgb mode, none otherwise),
-    # "observed" the 12 observed frames (observation_for(res, "rgb") in any mode), "all"
+    # "auto" what the observation needs (the 12 observed frames' block averages in rgb mode,
+    # none otherwise), "observed" the 12 observed frames (observation_for(res, "rgb") in any
+    # mode), "all"
     keep_rgb: str = "auto"
     tracker_config: Any = None  # tactinsert.tracking.TrackerConfig; None = its defaults
     # how the tracker's slip evidence becomes "blocked" (tactinsert.sensors.BlockedDetector)
