@@ -76,16 +76,20 @@ def render_and_track(
     key_base: int,
     trackers: list[MarkerTrackerCore],
     keep: _np.ndarray,
-    rgb_out: _np.ndarray,
+    rgb_out: _np.ndarray | None,
     markers_out: _np.ndarray,
     stats_out: _np.ndarray,
     parallel: bool = False,
+    small_out: _np.ndarray | None = None,
+    small_factor: int = 0,
 ) -> tuple[list[dict[str, _np.ndarray]], float, float]:
     """Renders (F, P) frames (poses (F, P, 7) float64, grasp_poses (P, 7)) and tracks pad p's
     with trackers[p] as each is rendered; frames at the increasing indices keep (K,) int64 go to
-    rgb_out (K, P, H, W, 3) uint8, true markers to markers_out (F, P, M, 2) float32, statistics
-    to stats_out (F, P, 8) float64. Returns one tracking dict per pad (track_acquisition's, bit
-    for bit) and the seconds spent rendering and tracking. GIL released."""
+    rgb_out (K, P, H, W, 3) uint8 and, averaged over small_factor-square blocks (OpenCV's
+    INTER_AREA pixels), to small_out (K, P, H / f, W / f, 3) uint8, each if given; true markers
+    to markers_out (F, P, M, 2) float32, statistics to stats_out (F, P, 8) float64. Returns one
+    tracking dict per pad (track_acquisition's, bit for bit) and the seconds spent rendering and
+    tracking. GIL released."""
 
 def detect_markers(frame: _np.ndarray, config: dict[str, _Any] | None = None) -> dict[str, _Any]:
     """Markers of one frame: positions (N, 2) float32, area (N,) uint32, dots (N,) uint8,
