@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -85,11 +86,21 @@ def test_render_and_track_is_render_then_track_bit_for_bit(setup, parallel: bool
     want = tracking.track_acquisition(batch.rgb, [tracker, tracker])
     keep = [0, 5, 7]
     acq, native = GelSlimSim(seed=2).render_and_track(
-        "cuboid", poses, grasps, [tracker.core, tracker.core], keep, parallel=parallel
+        "cuboid",
+        poses,
+        grasps,
+        [tracker.core, tracker.core],
+        keep,
+        small_factor=10,
+        parallel=parallel,
     )
     got = tracking.track_results(native)
     assert acq.rgb.shape == (3, 2, *batch.rgb.shape[2:])
     assert np.array_equal(acq.rgb, batch.rgb[keep])
+    for j, k in enumerate(keep):  # the block averages are OpenCV's INTER_AREA resize
+        for p in range(2):
+            want = cv2.resize(batch.rgb[k, p], (64, 48), interpolation=cv2.INTER_AREA)
+            assert np.array_equal(acq.rgb_small[j, p], want)
     assert np.array_equal(acq.markers, batch.markers)
     assert np.array_equal(acq.slip, batch.slip) and np.array_equal(acq.max_depth, batch.max_depth)
     assert acq.meta["render_s"] > 0 and acq.meta["track_s"] > 0
@@ -108,6 +119,8 @@ def test_render_and_track_rejects_bad_input_with_clear_errors(setup) -> None:
         sim.render_and_track("cuboid", poses, grasps, [core, core], [2, 1])
     with pytest.raises(ValueError, match=r"keep: expected increasing frame indices in \[0, 3\)"):
         sim.render_and_track("cuboid", poses, grasps, [core, core], [3])
+    with pytest.raises(ValueError, match="small_factor: expected a divisor"):
+        sim.render_and_track("cuboid", poses, grasps, [core, core], [0], small_factor=7)
     with pytest.raises(ValueError, match="one tracker per pad"):
         sim.render_and_track("cuboid", poses, grasps, [core], [])
     with pytest.raises(ValueError, match="grasp_poses"):
