@@ -99,8 +99,8 @@ def test_render_and_track_is_render_then_track_bit_for_bit(setup, parallel: bool
     assert np.array_equal(acq.rgb, batch.rgb[keep])
     for j, k in enumerate(keep):  # the block averages are OpenCV's INTER_AREA resize
         for p in range(2):
-            want = cv2.resize(batch.rgb[k, p], (64, 48), interpolation=cv2.INTER_AREA)
-            assert np.array_equal(acq.rgb_small[j, p], want)
+            area = cv2.resize(batch.rgb[k, p], (64, 48), interpolation=cv2.INTER_AREA)
+            assert np.array_equal(acq.rgb_small[j, p], area)
     assert np.array_equal(acq.markers, batch.markers)
     assert np.array_equal(acq.slip, batch.slip) and np.array_equal(acq.max_depth, batch.max_depth)
     assert acq.meta["render_s"] > 0 and acq.meta["track_s"] > 0
