@@ -9,7 +9,7 @@ use pyo3::types::PyDict;
 use contact_sim::geometry::pose_from_array;
 use contact_sim::objects;
 use contact_sim::{FrameOut, FrameStats, MarkerStyle, Renderer, SensorConfig};
-use numpy::{PyArray1, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray3, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 
 use crate::validate;
@@ -267,13 +267,13 @@ pub(crate) fn poses_from<'py>(
     Ok((poses, shape))
 }
 
-/// A writable, C-contiguous output array of the given shape.
-pub(crate) fn out_array<'py, T: numpy::Element>(
+/// A C-contiguous output array of the given shape, borrowed for writing.
+pub(crate) fn writable<'py, T: numpy::Element>(
     name: &str,
     dtype: &str,
     obj: &Bound<'py, PyAny>,
     expected: &[usize],
-) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+) -> PyResult<numpy::PyReadwriteArrayDyn<'py, T>> {
     let a = validate::array_of::<T>(name, dtype, obj)?;
     let want: Vec<Option<usize>> = expected.iter().map(|&e| Some(e)).collect();
     validate::shape_is(name, a.shape(), &want)?;
@@ -282,7 +282,8 @@ pub(crate) fn out_array<'py, T: numpy::Element>(
             "{name}: expected a C-contiguous array (use numpy.ascontiguousarray)"
         )));
     }
-    Ok(a)
+    a.try_readwrite()
+        .map_err(|e| validate::borrow_error(name, e))
 }
 
 /// The GelSlim renderer of one sensor config (precomputes background, noise and sprites).
@@ -358,10 +359,7 @@ impl PyRenderer {
         out: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
         let (h, w) = self.image_size();
-        let a = out_array::<u8>("out", "uint8", out, &[h, w, 3])?;
-        let mut rw = a
-            .try_readwrite()
-            .map_err(|e| PyValueError::new_err(format!("out: {e}")))?;
+        let mut rw = writable::<u8>("out", "uint8", out, &[h, w, 3])?;
         let buf = rw.as_slice_mut().map_err(validate::value_error)?;
         py.detach(|| self.inner.reference_frame(frame_key, buf));
         Ok(())
@@ -408,47 +406,17 @@ impl PyRenderer {
         let (gh, gw) = self.grid_shape();
         let (sh, sw) = self.shear_grid_shape();
         let m = r.n_markers();
-        let rgb_a = out_array::<u8>("rgb_out", "uint8", rgb_out, &[f, p, h, w, 3])?;
-        let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
-        let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
-        let d_a = depth_out
-            .map(|o| out_array::<f32>("depth_out", "float32", o, &[f, p, gh, gw]))
+        let mut rgb_rw = writable::<u8>("rgb_out", "uint8", rgb_out, &[f, p, h, w, 3])?;
+        let mut mk_rw = writable::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
+        let mut st_rw = writable::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
+        let mut d_rw = depth_out
+            .map(|o| writable::<f32>("depth_out", "float32", o, &[f, p, gh, gw]))
             .transpose()?;
-        let m_a = mask_out
-            .map(|o| out_array::<u8>("mask_out", "uint8", o, &[f, p, gh, gw]))
+        let mut m_rw = mask_out
+            .map(|o| writable::<u8>("mask_out", "uint8", o, &[f, p, gh, gw]))
             .transpose()?;
-        let s_a = shear_out
-            .map(|o| out_array::<f32>("shear_out", "float32", o, &[f, p, sh, sw, 2]))
-            .transpose()?;
-        let mut rgb_rw = rgb_a
-            .try_readwrite()
-            .map_err(|e| validate::borrow_error("rgb_out", e))?;
-        let mut mk_rw = mk_a
-            .try_readwrite()
-            .map_err(|e| validate::borrow_error("markers_out", e))?;
-        let mut st_rw = st_a
-            .try_readwrite()
-            .map_err(|e| validate::borrow_error("stats_out", e))?;
-        let mut d_rw = d_a
-            .as_ref()
-            .map(|a| {
-                a.try_readwrite()
-                    .map_err(|e| validate::borrow_error("depth_out", e))
-            })
-            .transpose()?;
-        let mut m_rw = m_a
-            .as_ref()
-            .map(|a| {
-                a.try_readwrite()
-                    .map_err(|e| validate::borrow_error("mask_out", e))
-            })
-            .transpose()?;
-        let mut s_rw = s_a
-            .as_ref()
-            .map(|a| {
-                a.try_readwrite()
-                    .map_err(|e| validate::borrow_error("shear_out", e))
-            })
+        let mut s_rw = shear_out
+            .map(|o| writable::<f32>("shear_out", "float32", o, &[f, p, sh, sw, 2]))
             .transpose()?;
         let rgb = rgb_rw.as_slice_mut().map_err(validate::value_error)?;
         let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;

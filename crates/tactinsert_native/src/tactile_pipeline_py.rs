@@ -1,7 +1,7 @@
 //! `render_and_track`: the Python face of `tactile_pipeline` (a simulated acquisition rendered
 //! and tracked frame by frame, while each frame is in cache).
 
-use crate::contact_sim_py::{out_array, poses_from, write_stats, PyRenderer};
+use crate::contact_sim_py::{poses_from, writable, write_stats, PyRenderer};
 use crate::marker_track_py::{output_dict, PyTracker};
 use crate::validate;
 use contact_sim::FrameStats;
@@ -80,40 +80,20 @@ fn render_and_track<'py>(
         }
     }
     let k = keep_v.len();
-    let rgb_a = rgb_out
-        .map(|o| out_array::<u8>("rgb_out", "uint8", o, &[k, p, h, w, 3]))
-        .transpose()?;
     let sf = small_factor;
     if small_out.is_some() && (sf == 0 || h % sf != 0 || w % sf != 0) {
         return Err(PyValueError::new_err(format!(
             "small_factor: expected a divisor of the {h}x{w} frame, got {sf}"
         )));
     }
-    let small_a = small_out
-        .map(|o| out_array::<u8>("small_out", "uint8", o, &[k, p, h / sf, w / sf, 3]))
+    let mut rgb_rw = rgb_out
+        .map(|o| writable::<u8>("rgb_out", "uint8", o, &[k, p, h, w, 3]))
         .transpose()?;
-    let mk_a = out_array::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
-    let st_a = out_array::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
-    let mut rgb_rw = rgb_a
-        .as_ref()
-        .map(|a| {
-            a.try_readwrite()
-                .map_err(|e| validate::borrow_error("rgb_out", e))
-        })
+    let mut small_rw = small_out
+        .map(|o| writable::<u8>("small_out", "uint8", o, &[k, p, h / sf, w / sf, 3]))
         .transpose()?;
-    let mut small_rw = small_a
-        .as_ref()
-        .map(|a| {
-            a.try_readwrite()
-                .map_err(|e| validate::borrow_error("small_out", e))
-        })
-        .transpose()?;
-    let mut mk_rw = mk_a
-        .try_readwrite()
-        .map_err(|e| validate::borrow_error("markers_out", e))?;
-    let mut st_rw = st_a
-        .try_readwrite()
-        .map_err(|e| validate::borrow_error("stats_out", e))?;
+    let mut mk_rw = writable::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
+    let mut st_rw = writable::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
     let rgb: &mut [u8] = match rgb_rw.as_mut() {
         Some(a) => a.as_slice_mut().map_err(validate::value_error)?,
         None => &mut [],
@@ -124,7 +104,7 @@ fn render_and_track<'py>(
     };
     let mk = mk_rw.as_slice_mut().map_err(validate::value_error)?;
     let st = st_rw.as_slice_mut().map_err(validate::value_error)?;
-    let small_rw_given = small_a.is_some();
+    let small_given = small_out.is_some();
     let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
     let mut stats = vec![FrameStats::default(); f * p];
     let (outs, time) = py
@@ -135,7 +115,7 @@ fn render_and_track<'py>(
                 keep: &keep_v,
                 rgb,
                 small,
-                small_factor: if small_rw_given { sf } else { 0 },
+                small_factor: if small_given { sf } else { 0 },
             };
             tactile_pipeline::render_and_track(
                 r, obj, &pose_v, &grasp_v, key_base, &refs, out, parallel,
