@@ -427,6 +427,58 @@ def test_load_policy_from_file_and_folder(tmp_path) -> None:
         load_policy(tmp_path / "missing")
 
 
+def test_yaw_sweep_visits_its_offsets_in_turn_and_restarts_on_reset() -> None:
+    from tactinsert.agents.search import PATTERN, YawSweep
+
+    scale = np.radians(10.0)
+    a = np.array([0.5, -0.25, 0.0], np.float32)
+    off = YawSweep()
+    assert off.step == 0.0 and np.array_equal(off.apply(a), a) and off.apply(a) is not a
+    s = YawSweep(np.radians(2.0), scale)
+    offsets = np.cumsum([s.apply(a)[2] for _ in range(12)]) * 10.0  # degrees from the start
+    # 0 -> +2 -> -2 -> +4 -> -4 -> 0 -> +2 ...: the pattern's offsets, 2 degrees a step
+    np.testing.assert_allclose(offsets, [2, -2, 4, -4, 0, 2, -2, 4, -4, 0, 2, -2], atol=1e-5)
+    assert PATTERN == (0, 1, -1, 2, -2) and np.abs(offsets).max() <= 4.0 + 1e-5
+    assert np.array_equal(s.apply(a)[:2], a[:2])
+    s.reset(123)  # a new episode: from its start again (the seed does not matter)
+    np.testing.assert_allclose(s.apply(a)[2] * 10.0, 2.0, rtol=1e-5)
+    # the sum with the actor's own yaw is clipped to the action box
+    top = YawSweep(scale / 4, scale)
+    top.apply(a)  # -> +1 step
+    assert top.apply(np.array([0, 0, -0.9], np.float32))[2] == -1.0  # -0.9 - 0.5
+    for bad in (-0.01, scale / 4 * 1.01, float("nan")):
+        with pytest.raises(ValueError, match="step must be in"):
+            YawSweep(bad, scale)
+    with pytest.raises(ValueError, match="action_scale"):
+        YawSweep(0.01, 0.0)
+    with pytest.raises(ValueError, match="needs action_scale"):
+        YawSweep.from_meta({"yaw_sweep_rad": 0.03})
+    assert YawSweep.from_meta({}).step == 0.0
+
+
+def test_actor_policy_applies_the_yaw_sweep_its_meta_names(tmp_path) -> None:
+    torch.manual_seed(0)
+    spec = ActorSpec(**TINY)
+    actor = build_actor(spec)
+    obs = np.random.default_rng(0).standard_normal((12, 4, 24, 32)).astype(np.float32)
+    plain = actor(torch.as_tensor(obs)[None])[0].detach().numpy()
+    scale = [0.006, 0.006, float(np.radians(10.0))]
+    payload = policy_payload(
+        actor, spec, algo="td3", action_scale=scale, yaw_sweep_rad=float(np.radians(2.5))
+    )
+    torch.save(payload, tmp_path / "policy.pt")
+    pol = load_policy(tmp_path)
+    pol.reset(3)
+    acts = np.array([pol.act(obs) for _ in range(5)])
+    np.testing.assert_allclose(acts[:, :2], np.tile(plain[:2], (5, 1)), rtol=1e-6)
+    # turns of +1, -2, +3, -4, +2 steps of 2.5 degrees (0.25 of the unit action), clipped
+    turns = np.array([0.25, -0.5, 0.75, -1.0, 0.5])
+    np.testing.assert_allclose(acts[:, 2], np.clip(plain[2] + turns, -1, 1), atol=1e-5)
+    pol.reset()
+    np.testing.assert_array_equal(acts, [pol.act(obs) for _ in range(5)])
+    np.testing.assert_allclose(pol.act_batch(obs[None])[0], plain, rtol=1e-6)  # the actor alone
+
+
 class _QuadraticCritic(torch.nn.Module):
     """Q(s, a) = -|a - s|^2: the best action is the state (a TwinCritic's q1_only interface)."""
 

@@ -374,7 +374,7 @@ def test_paper_table_matches_the_tex_and_objects_module():
     assert paper.NOVEL_OBJECTS == tuple(objects.NOVEL_OBJECTS)
 
 
-def _write_tiny_flow_checkpoint(path):
+def _write_tiny_flow_checkpoint(path, **meta):
     """A small random flow actor (seed 0) in the agents' real checkpoint format."""
     torch = pytest.importorskip("torch")
     agents = pytest.importorskip("tactinsert.agents")
@@ -389,7 +389,7 @@ def _write_tiny_flow_checkpoint(path):
         lstm_layers=1,
         mlp_hidden=(16, 16),
     )
-    torch.save(agents.policy_payload(build_actor(spec), spec, obs_mode="flow"), path)
+    torch.save(agents.policy_payload(build_actor(spec), spec, obs_mode="flow", **meta), path)
 
 
 def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
@@ -487,6 +487,35 @@ def test_workers_give_the_same_table_for_any_n():
         assert ev.markdown_table([par]) == ev.markdown_table([serial])
     with pytest.raises(ValueError, match="workers"):
         ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=0)
+
+
+def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_path):
+    """The sweep restarts at every trial: serial, again, and in 2 workers the same trials; the
+    turns do change them (the same actor without the sweep)."""
+    cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=2)
+    for name, meta in (
+        ("plain", {}),
+        ("sweep", {"action_scale": SCALE.tolist(), "yaw_sweep_rad": math.radians(2.0)}),
+    ):
+        (tmp_path / name).mkdir()
+        _write_tiny_flow_checkpoint(tmp_path / name / "policy.pt", **meta)
+    runs = {}
+    for name in ("plain", "sweep"):
+        pol, label, _ = ev.load_any(tmp_path / name)
+        runs[name] = [
+            ev.evaluate(pol, cfg, name="p", env_factory=ev.make_fake_env, progress=False, **kw)
+            for kw in ({}, {}, {"workers": 2, "chunk": 2})
+        ]
+    a, b, par = runs["sweep"]
+    assert a.trials == b.trials == par.trials
+    assert load_sweep(tmp_path / "sweep") == pytest.approx(math.radians(2.0))
+    assert [t.theta_final for t in a.trials] != [t.theta_final for t in runs["plain"][0].trials]
+
+
+def load_sweep(run):
+    from tactinsert.agents import load_policy
+
+    return load_policy(run).sweep.step
 
 
 def test_truth_column_is_optional_and_round_trips(tmp_path):

@@ -328,6 +328,7 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     assert json.loads((run / "summary.json").read_text())["calibration"]["gains"] == cal["gains"]
     trained, policy = ck["agent"]["actor"], torch.load(run / "policy.pt", weights_only=True)
     assert policy["meta"]["calibration_gains"] == cal["gains"]
+    assert policy["meta"]["yaw_sweep_rad"] == cal["yaw_sweep_rad"]
     actor = load_policy(run).actor
     head = next(n for n, m in actor.named_modules() if m is output_layer(actor))
     g = torch.tensor(cal["gains"], dtype=torch.float32)
@@ -393,6 +394,19 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
                 cfg.calibration.episodes, gains=np.asarray(t["gains"])
             )
             assert t["return"] == pytest.approx(float(again.returns.mean()))
+    # the yaw sweep: each step replayed on the same episodes with the gains kept; the best is
+    # kept where it returns more than none
+    kept = np.asarray(cal["gains"]) if cal["adopted"] else None
+    sweeps = cal["yaw_sweep_candidates"]
+    assert [c["deg"] for c in sweeps] == list(cfg.calibration.yaw_sweep_deg)
+    for c in sweeps:
+        again = trainer.calibration_attempts(
+            cfg.calibration.episodes, gains=kept, yaw_sweep=float(np.radians(c["deg"]))
+        )
+        assert c["return"] == pytest.approx(float(again.returns.mean()))
+    helps = [c for c in sweeps if c["return"] > cal["return_kept"]]
+    best = max(helps, key=lambda c: c["return"])["deg"] if helps else 0.0
+    assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(best))
     trainer.close()
     # the same run calibrated again by the critic, from the command line; no training
     before = load_checkpoint(run / "checkpoint.pt")
@@ -435,22 +449,45 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     }
     asked = []
 
-    def attempts(episodes, first=0, gains=None):
+    # then the yaw sweep on top of the gains kept: 1.5 deg 1.4, 2 deg 1.9, 2.5 deg 1.7 (with
+    # the gains kept), and 0.9 / 0.95 / 0.7 with the actor as trained (the second trainer below)
+    swept = {
+        ((1.0, 1.0, 0.5), 1.5): 1.4,
+        ((1.0, 1.0, 0.5), 2.0): 1.9,
+        ((1.0, 1.0, 0.5), 2.5): 1.7,
+        ((1.0, 1.0, 1.0), 1.5): 0.9,
+        ((1.0, 1.0, 1.0), 2.0): 0.95,
+        ((1.0, 1.0, 1.0), 2.5): 0.7,
+    }
+    asked = []
+
+    def attempts(episodes, first=0, gains=None, yaw_sweep=0.0):
         g = (1.0, 1.0, 1.0) if gains is None else tuple(float(v) for v in gains)
-        asked.append(g)
+        deg = round(float(np.degrees(yaw_sweep)), 9)
+        asked.append((g, deg))
+        ret = swept[(g, deg)] if deg else table[g]
         z = np.zeros((4, 3))
-        return Rollouts(z, z, 4, np.full(2, table[g]), np.zeros(2, dtype=bool))
+        return Rollouts(z, z, 4, np.full(2, ret), np.zeros(2, dtype=bool))
 
     monkeypatch.setattr(trainer, "calibration_attempts", attempts)
     monkeypatch.setattr(T, "fitted_gains", lambda a, t: np.array([0.3, 0.0, 0.5]))
     trainer.calibrate()
     cal = trainer.calibration
+    policy = trainer.policy()
     trainer.close()
-    assert asked == list(table)
+    assert asked == [(g, 0.0) for g in table] + [((1.0, 1.0, 0.5), d) for d in (1.5, 2.0, 2.5)]
     assert [c["gains"] for c in cal["candidates"]] == [list(g) for g in list(table)[1:]]
     assert cal["adopted"] and cal["gains"] == [1.0, 1.0, 0.5]
     assert cal["proposed_gains"] == [0.3, 0.0, 0.5]
     assert cal["validation"]["return_proposed"] == 0.5
+    assert cal["return_kept"] == 1.5
+    assert [(c["deg"], c["return"]) for c in cal["yaw_sweep_candidates"]] == [
+        (1.5, 1.4),
+        (2.0, 1.9),
+        (2.5, 1.7),
+    ]
+    assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
+    assert policy["meta"]["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
     # without the fallback the proposal is simply rejected
     trainer = Trainer(
         dataclasses.replace(
@@ -463,7 +500,12 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     monkeypatch.setattr(trainer, "calibration_attempts", attempts)
     trainer.calibrate()
     assert not trainer.calibration["adopted"] and trainer.calibration["gains"] == [1.0, 1.0, 1.0]
+    # no sweep returns more than the actor as trained (1.0): none is kept
+    assert trainer.calibration["yaw_sweep_rad"] == 0.0
+    assert trainer.policy()["meta"]["yaw_sweep_rad"] == 0.0
     trainer.close()
+    with pytest.raises(ValueError, match="yaw_sweep_deg"):
+        C.CalibrationConfig(yaw_sweep_deg=(2.0, 3.0))
 
 
 def test_calibration_off_leaves_the_trained_actor(tmp_path) -> None:

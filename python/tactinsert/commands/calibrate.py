@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 
@@ -13,7 +14,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run fresh episodes of a finished RL run's deterministic actor in its last "
         "curriculum stage and scale each output by the gain measured on them: 'regression' fits "
         "the corrective action, 'critic' maximises the critic's value; the gains are adopted "
-        "only if the same episodes, run with them, return more. Training does this at "
+        "only if the same episodes, run with them, return more; then a yaw sweep over the "
+        "attempts (offsets 0, +s, -s, +2s, -2s; s = 1.5, 2 or 2.5 degrees) is tried on top "
+        "(tactinsert.agents.search) and kept if it returns more than none. Training does this at "
         "its end; this command redoes it with another method or number of episodes, or "
         "calibrates a run trained before calibration existed. The actor as trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
@@ -34,9 +37,18 @@ def run(args: argparse.Namespace) -> int:
     verdict = (
         f"adopted ({kept})" if cal["adopted"] else "not adopted: the policy is the actor as trained"
     )
+    yaw = cal.get("yaw_sweep_rad", 0.0)
+    sweep = (
+        f"; yaw sweep in steps of {math.degrees(yaw):g} deg"
+        if yaw
+        else "; no yaw sweep"
+        if cal.get("yaw_sweep_candidates")
+        else ""
+    )
     print(
         f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
         f"{cal['episodes']} episodes in the {cal['env']}; mean return {v['return_trained']:.2f} "
-        f"as trained, {v['return_proposed']:.2f} with them: {verdict}; policy.pt rewritten"
+        f"as trained, {v['return_proposed']:.2f} with them: {verdict}{sweep}; policy.pt "
+        "rewritten"
     )
     return 0

@@ -99,11 +99,20 @@ class CalibrationConfig:
     grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
     sweeps: int = 3  # coordinate-ascent passes over the outputs
     single_outputs: bool = True  # a rejected proposal: try each of its gains alone
+    # Steps (degrees) of a yaw sweep (offsets 0, +s, -s, +2s, -2s over the attempts) tried on
+    # the same episodes with the gains kept; the one that returns most is kept if it returns
+    # more than none (tactinsert.agents.search has the reason). Empty: no sweep.
+    yaw_sweep_deg: tuple[float, ...] = (1.5, 2.0, 2.5)
 
     def __post_init__(self) -> None:
         if self.method not in ("critic", "regression"):
             raise ValueError(
                 f"calibration.method: expected 'critic' or 'regression', got {self.method!r}"
+            )
+        if not all(math.isfinite(d) and 0.0 < d <= 2.5 for d in self.yaw_sweep_deg):
+            raise ValueError(
+                "calibration.yaw_sweep_deg: expected steps in (0, 2.5] degrees (a quarter of "
+                f"the unit action at most), got {self.yaw_sweep_deg}"
             )
 
 

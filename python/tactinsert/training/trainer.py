@@ -42,6 +42,7 @@ from tactinsert.agents import policy_payload
 from tactinsert.agents.calibration import critic_gains, mean_q
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
+from tactinsert.agents.search import YAW, YawSweep
 from tactinsert.agents.sl import (
     error_to_action,
     fit_regression,
@@ -477,22 +478,29 @@ class Trainer:
         self.save()
 
     def calibration_attempts(
-        self, episodes: int, first: int = 0, gains: np.ndarray | None = None
+        self,
+        episodes: int,
+        first: int = 0,
+        gains: np.ndarray | None = None,
+        yaw_sweep: float = 0.0,
     ) -> Rollouts:
-        """Episodes ``first``, ... of the deterministic actor (scaled by ``gains`` if given) in
-        the last stage: objects in turn, env seeds of their own (the same episodes for any
-        gains), no draw from the trainer's RNG, so a later resume stays exact."""
+        """Episodes ``first``, ... of the deterministic actor (scaled by ``gains`` if given, with
+        a yaw sweep of ``yaw_sweep`` rad steps: ``agents.search``) in the last stage: objects in
+        turn, env seeds of their own (the same episodes for any gains), no draw from the
+        trainer's RNG, so a later resume stays exact."""
         stage = self.cfg.curriculum.stages[-1]
         actor = self.agent.actor
         if gains is not None:
             actor = copy.deepcopy(actor)
             scale_output_rows(actor, np.asarray(gains))
+        sweep = YawSweep(yaw_sweep, float(self.scale[YAW]))
         states, actions, returns, successes = [], [], [], []
         attempts = 0
         for i in range(first, first + episodes):
             obj = stage.objects[i % len(stage.objects)]
             seed = episode_seed(self.cfg.seed, _SEED_CALIB, i)
             obs, info = self.env.reset(seed=seed, options={"env": stage.env, "object": obj})
+            sweep.reset()
             over = bool(
                 info.get("done_at_reset", False)
                 or info.get("success", False)
@@ -502,7 +510,7 @@ class Trainer:
             while not over:
                 with torch.no_grad():
                     x = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
-                    a = actor(x).squeeze(0).cpu().numpy().astype(np.float32)
+                    a = sweep.apply(actor(x).squeeze(0).cpu().numpy())
                 states.append(self.state_of(info))
                 actions.append(a)
                 obs, r, term, trunc, info = self.env.step(a)
@@ -553,15 +561,41 @@ class Trainer:
                         (single, self.calibration_attempts(c.episodes, gains=np.asarray(single)))
                     )
         better = [(g, r) for g, r in candidates if r.returns.mean() > base]
-        gains = max(better, key=lambda gr: gr[1].returns.mean())[0] if better else ones
+        gains, kept = (
+            max(better, key=lambda gr: gr[1].returns.mean()) if better else (ones, trained)
+        )
         adopted = bool(better)
+        # Then a yaw sweep on top of the gains kept (agents.search): each step on the same
+        # episodes, the one that returns most kept if it returns more than none.
+        sweeps = [
+            (
+                deg,
+                self.calibration_attempts(
+                    c.episodes,
+                    gains=np.asarray(gains) if adopted else None,
+                    yaw_sweep=math.radians(deg),
+                ),
+            )
+            for deg in c.yaw_sweep_deg
+        ]
+        kept_return = float(kept.returns.mean())
+        helps = [(d, r) for d, r in sweeps if r.returns.mean() > kept_return]
+        sweep_deg = max(helps, key=lambda dr: dr[1].returns.mean())[0] if helps else 0.0
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
             "episodes": c.episodes,
-            "env_attempts": trained.attempts + sum(r.attempts for _, r in candidates),
+            "env_attempts": trained.attempts
+            + sum(r.attempts for _, r in candidates)
+            + sum(r.attempts for _, r in sweeps),
             "method": c.method,
             "gains": gains,
+            "yaw_sweep_rad": math.radians(sweep_deg),  # 0: none (agents.search)
+            "yaw_sweep_candidates": [  # each step with the gains kept, on the same episodes
+                {"deg": d, "return": float(r.returns.mean()), "success": float(r.successes.mean())}
+                for d, r in sweeps
+            ],
+            "return_kept": kept_return,  # the same episodes with the gains kept, no sweep
             "proposed_gains": proposed,
             "adopted": adopted,
             "candidates": [  # every set of gains tried on the same episodes
@@ -590,12 +624,19 @@ class Trainer:
         if self.progress:
             v = self.calibration["validation"]
             g = ", ".join(f"{x:.2f}" for x in proposed)
-            kept = ", ".join(f"{x:.2f}" for x in gains)
+            kept_gains = ", ".join(f"{x:.2f}" for x in gains)
+            tried = ", ".join(f"{d:g} deg {r.returns.mean():.2f}" for d, r in sweeps)
             print(
                 f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
                 f"{c.episodes} episodes; mean return {v['return_trained']:.2f} as trained, "
                 f"{v['return_proposed']:.2f} with them; "
-                + (f"adopted: ({kept})" if adopted else "not adopted"),
+                + (f"adopted: ({kept_gains})" if adopted else "not adopted")
+                + (
+                    f"; yaw sweep ({tried}; {kept_return:.2f} without): "
+                    + (f"{sweep_deg:g} deg steps kept" if sweep_deg else "none kept")
+                    if sweeps
+                    else ""
+                ),
                 flush=True,
             )
 
@@ -680,6 +721,9 @@ class Trainer:
             episode=self.episode,
             attempts_total=self.attempts_total,
             calibration_gains=None if self.calibration is None else self.calibration["gains"],
+            yaw_sweep_rad=0.0
+            if self.calibration is None
+            else float(self.calibration.get("yaw_sweep_rad", 0.0)),
         )
 
     def checkpoint(self) -> dict[str, Any]:
