@@ -509,6 +509,8 @@ def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_pat
     a, b, par = runs["sweep"]
     assert a.trials == b.trials == par.trials
     assert load_sweep(tmp_path / "sweep") == pytest.approx(math.radians(2.0))
+    assert ev.load_any(tmp_path / "sweep")[2]["yaw_sweep_deg"] == 2.0  # traced in the summary
+    assert "yaw_sweep_deg" not in ev.load_any(tmp_path / "plain")[2]
     assert [t.theta_final for t in a.trials] != [t.theta_final for t in runs["plain"][0].trials]
 
 

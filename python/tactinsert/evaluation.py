@@ -862,6 +862,9 @@ def load_any(spec: str | Path) -> tuple[Any, str, dict[str, Any]]:
         "sha256": file_sha256(ckpt) if ckpt else None,
         "obs_mode": mode,
     }
+    sweep = getattr(pol, "sweep", None)
+    if sweep is not None and sweep.step:  # a calibrated yaw sweep (agents.search)
+        source["yaw_sweep_deg"] = round(math.degrees(sweep.step), 6)
     return pol, str(name), source
 
 
