@@ -501,23 +501,18 @@ def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_pat
         _write_tiny_flow_checkpoint(tmp_path / name / "policy.pt", **meta)
     runs = {}
     for name in ("plain", "sweep"):
-        pol, label, _ = ev.load_any(tmp_path / name)
+        pol = ev.load_any(tmp_path / name)[0]
         runs[name] = [
             ev.evaluate(pol, cfg, name="p", env_factory=ev.make_fake_env, progress=False, **kw)
             for kw in ({}, {}, {"workers": 2, "chunk": 2})
         ]
     a, b, par = runs["sweep"]
     assert a.trials == b.trials == par.trials
-    assert load_sweep(tmp_path / "sweep") == pytest.approx(math.radians(2.0))
-    assert ev.load_any(tmp_path / "sweep")[2]["yaw_sweep_deg"] == 2.0  # traced in the summary
+    pol, _, source = ev.load_any(tmp_path / "sweep")
+    assert pol.sweep.step == pytest.approx(math.radians(2.0))
+    assert source["yaw_sweep_deg"] == 2.0  # traced in the evaluation's summary
     assert "yaw_sweep_deg" not in ev.load_any(tmp_path / "plain")[2]
     assert [t.theta_final for t in a.trials] != [t.theta_final for t in runs["plain"][0].trials]
-
-
-def load_sweep(run):
-    from tactinsert.agents import load_policy
-
-    return load_policy(run).sweep.step
 
 
 def test_truth_column_is_optional_and_round_trips(tmp_path):

@@ -92,7 +92,9 @@ class CalibrationConfig:
     followed by each of its gains alone (the others left at 1) on the same episodes, and the one
     that returns most, if more than the actor as trained, is adopted: a seed-2 RL* whose
     proposal (0.34, 0, 0) would have stopped its y steps was left moving its yaw at random
-    (docs/results.md, session 6)."""
+    (docs/results.md, session 6). Last, a yaw sweep over the attempts (``yaw_sweep_deg``) is
+    tried on top of the gains kept: the actors cannot read the yaw's sign, so they do not turn
+    (docs/results.md, session 8)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
     method: str = "regression"

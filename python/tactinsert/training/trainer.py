@@ -535,7 +535,9 @@ class Trainer:
         fits one step can still stop a policy whose steps help over several: the demo's quick
         RL* got gains of 0 for x, y and theta). If not, and ``single_outputs``, each proposed
         gain alone is tried on the same episodes; the best of those that return more is
-        adopted."""
+        adopted. Last, each step of ``yaw_sweep_deg`` is tried on the same episodes with the
+        gains kept (``agents.search``), and the one that returns most is kept if it returns
+        more than none."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
