@@ -422,6 +422,13 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     assert ck["counters"] == before["counters"]
     trained, was = _params(ck), _params(before)
     assert all(torch.equal(trained[k], was[k]) for k in was)
+    # and without the sweep (the paper's memoryless policy): no step tried, none in the policy
+    assert cli.main(["calibrate", str(run), "--episodes", "3", "--yaw-sweep-deg"]) == 0
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["calibration"]["yaw_sweep_candidates"] == []
+    assert ck["calibration"]["yaw_sweep_rad"] == 0.0
+    assert list(ck["config"]["calibration"]["yaw_sweep_deg"]) == []
+    assert load_policy(run).sweep.step == 0.0
     with pytest.raises(ValueError, match="calibration.method"):
         C.CalibrationConfig(method="oracle")
     with pytest.raises(ValueError, match="only RL runs"):

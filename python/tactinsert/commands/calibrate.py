@@ -24,13 +24,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path, metavar="RUN", help="run folder of a finished RL run")
     p.add_argument("--method", choices=("regression", "critic"), default=None)
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: config's, 80)")
+    p.add_argument(
+        "--yaw-sweep-deg",
+        type=float,
+        nargs="*",
+        default=None,
+        metavar="DEG",
+        help="sweep steps to try (default: the config's, 1.5 2 2.5); none given: no sweep, the "
+        "paper's memoryless policy",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from tactinsert.training import recalibrate
 
-    cal = recalibrate(args.run, method=args.method, episodes=args.episodes)
+    cal = recalibrate(
+        args.run, method=args.method, episodes=args.episodes, yaw_sweep_deg=args.yaw_sweep_deg
+    )
     gains = ", ".join(f"{g:.2f}" for g in cal["proposed_gains"])
     v = cal["validation"]
     kept = ", ".join(f"{g:.2f}" for g in cal["gains"])

@@ -882,10 +882,12 @@ def recalibrate(
     method: str | None = None,
     episodes: int | None = None,
     progress: bool = True,
+    yaw_sweep_deg: tuple[float, ...] | None = None,
 ) -> dict[str, Any]:
-    """Calibrate a finished RL run again, by ``method`` and/or on ``episodes`` episodes (default:
-    its config's), and rewrite its policy.pt, checkpoint, calibration.json, config.json and
-    summary.json. The actor as trained is untouched; returns the new calibration."""
+    """Calibrate a finished RL run again, by ``method`` and/or on ``episodes`` episodes and/or
+    with the sweep steps ``yaw_sweep_deg`` (empty: no sweep; default: its config's), and rewrite
+    its policy.pt, checkpoint, calibration.json, config.json and summary.json. The actor as
+    trained is untouched; returns the new calibration."""
     run = Path(run)
     path = run / "checkpoint.pt"
     if not path.is_file():
@@ -894,7 +896,10 @@ def recalibrate(
     cfg = TrainConfig.from_dict(ck["config"])
     if cfg.algo != "td3":
         raise ValueError(f"recalibrate: {run} is an {cfg.algo!r} run; only RL runs have a critic")
-    over = {k: v for k, v in (("method", method), ("episodes", episodes)) if v is not None}
+    given = (("method", method), ("episodes", episodes), ("yaw_sweep_deg", yaw_sweep_deg))
+    over = {k: v for k, v in given if v is not None}
+    if "yaw_sweep_deg" in over:
+        over["yaw_sweep_deg"] = tuple(float(d) for d in over["yaw_sweep_deg"])
     cal = dataclasses.replace(cfg.calibration, **over)  # validates the method
     if cal.episodes < 1:
         raise ValueError(f"recalibrate: expected episodes >= 1, got {cal.episodes}")
