@@ -569,7 +569,7 @@ class Trainer:
         adopted = bool(better)
         # Then a yaw sweep on top of the gains kept (agents.search): each step on the same
         # episodes, the one that returns most kept if it returns more than none.
-        sweeps = [
+        sweep_runs = [
             (
                 deg,
                 self.calibration_attempts(
@@ -581,7 +581,7 @@ class Trainer:
             for deg in c.yaw_sweep_deg
         ]
         kept_return = float(kept.returns.mean())
-        helps = [(d, r) for d, r in sweeps if r.returns.mean() > kept_return]
+        helps = [(d, r) for d, r in sweep_runs if r.returns.mean() > kept_return]
         sweep_deg = max(helps, key=lambda dr: dr[1].returns.mean())[0] if helps else 0.0
         self.calibration = {
             "env": stage.env,
@@ -589,13 +589,13 @@ class Trainer:
             "episodes": c.episodes,
             "env_attempts": trained.attempts
             + sum(r.attempts for _, r in candidates)
-            + sum(r.attempts for _, r in sweeps),
+            + sum(r.attempts for _, r in sweep_runs),
             "method": c.method,
             "gains": gains,
             "yaw_sweep_rad": math.radians(sweep_deg),  # 0: none (agents.search)
             "yaw_sweep_candidates": [  # each step with the gains kept, on the same episodes
                 {"deg": d, "return": float(r.returns.mean()), "success": float(r.successes.mean())}
-                for d, r in sweeps
+                for d, r in sweep_runs
             ],
             "return_kept": kept_return,  # the same episodes with the gains kept, no sweep
             "proposed_gains": proposed,
@@ -627,7 +627,7 @@ class Trainer:
             v = self.calibration["validation"]
             g = ", ".join(f"{x:.2f}" for x in proposed)
             kept_gains = ", ".join(f"{x:.2f}" for x in gains)
-            tried = ", ".join(f"{d:g} deg {r.returns.mean():.2f}" for d, r in sweeps)
+            tried = ", ".join(f"{d:g} deg {r.returns.mean():.2f}" for d, r in sweep_runs)
             print(
                 f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
                 f"{c.episodes} episodes; mean return {v['return_trained']:.2f} as trained, "
@@ -636,7 +636,7 @@ class Trainer:
                 + (
                     f"; yaw sweep ({tried}; {kept_return:.2f} without): "
                     + (f"{sweep_deg:g} deg steps kept" if sweep_deg else "none kept")
-                    if sweeps
+                    if sweep_runs
                     else ""
                 ),
                 flush=True,
