@@ -479,6 +479,56 @@ def test_actor_policy_applies_the_yaw_sweep_its_meta_names(tmp_path) -> None:
     np.testing.assert_allclose(pol.act_batch(obs[None])[0], plain, rtol=1e-6)  # the actor alone
 
 
+def test_xy_bound_tracks_the_hand_and_mirrors_a_move_past_its_radius() -> None:
+    from tactinsert.agents.search import XYBound
+
+    scale = np.array([0.006, 0.006, np.radians(10.0)])
+    off = XYBound()
+    a = np.array([0.9, -2.0, 0.3], np.float32)
+    np.testing.assert_array_equal(off.apply(a), np.clip(a, -1, 1))  # clipped as the env does
+    b = XYBound(0.006, scale)
+    # within the radius the actions pass unchanged; the hand's travel is their sum
+    for step in ([0.5, 0.25, 0.0], [0.25, -0.5, 0.0]):
+        np.testing.assert_array_equal(b.apply(np.array(step)), np.float32(step))
+    np.testing.assert_allclose(b.xy, [0.0045, -0.0015], atol=1e-12)
+    # x would reach 7.5 mm: the hand heads for (-4.5, 0) mm instead (y as asked), a move of
+    # (-1.5, 0.25) unit actions shortened as a whole to one unit on x
+    out = b.apply(np.array([0.5, 0.25, 0.0]))
+    np.testing.assert_allclose(out, [-1.0, 0.25 / 1.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(b.xy, [-0.0015, -0.0005], atol=1e-9)
+    assert b.mirrored == 1
+    # from -5 mm a move to -6.5 mm goes to the mirror, +5 mm: clipped to one unit, +1 mm
+    b.reset()
+    assert b.apply(np.array([-5 / 6, 0, 0]))[0] == pytest.approx(-5 / 6)
+    np.testing.assert_allclose(b.apply(np.array([-0.25, 0, 0])), [1.0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(b.xy, [0.001, 0.0], atol=1e-9)
+    # the travel is tracked in the start's frame: after a 90 degree turn (9 actions of 10
+    # degrees) the gripper's +x is the start's +y
+    turn = XYBound(0.006, scale)
+    for _ in range(9):
+        turn.apply(np.array([0.0, 0.0, 1.0]))
+    turn.apply(np.array([0.5, 0.0, 0.0]))
+    np.testing.assert_allclose(turn.xy, [0.0, 0.003], atol=1e-9)
+    out = turn.apply(np.array([0.75, 0.0, 0.0]))  # y would reach 7.5 mm: mirror to -3 mm
+    np.testing.assert_allclose(out[:2], [-1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(turn.xy, [0.0, -0.003], atol=1e-9)
+    # the hand never leaves the radius, whatever the actor asks
+    rng = np.random.default_rng(0)
+    walk = XYBound(0.006, scale)
+    for _ in range(200):
+        walk.apply(rng.uniform(-1.5, 1.5, 3))
+        assert np.all(np.abs(walk.xy) <= 0.006 + 1e-12)
+    for bad in (-0.001, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="radius"):
+            XYBound(bad, scale)
+    with pytest.raises(ValueError, match="action_scale"):
+        XYBound(0.006, [0.006, 0.0, 0.1])
+    with pytest.raises(ValueError, match="needs action_scale"):
+        XYBound.from_meta({"xy_bound_m": 0.006})
+    assert XYBound.from_meta({}).radius == 0.0
+    assert XYBound.from_meta({"xy_bound_m": 0.006, "action_scale": scale.tolist()}).radius == 0.006
+
+
 class _QuadraticCritic(torch.nn.Module):
     """Q(s, a) = -|a - s|^2: the best action is the state (a TwinCritic's q1_only interface)."""
 

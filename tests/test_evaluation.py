@@ -490,17 +490,25 @@ def test_workers_give_the_same_table_for_any_n():
 
 
 def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_path):
-    """The sweep restarts at every trial: serial, again, and in 2 workers the same trials; the
-    turns do change them (the same actor without the sweep)."""
+    """The sweep and the x, y bound restart at every trial: serial, again, and in 2 workers the
+    same trials; the turns do change them (the same actor without the sweep)."""
     cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=2)
     for name, meta in (
         ("plain", {}),
         ("sweep", {"action_scale": SCALE.tolist(), "yaw_sweep_rad": math.radians(2.0)}),
+        (
+            "bound",
+            {
+                "action_scale": SCALE.tolist(),
+                "yaw_sweep_rad": math.radians(2.0),
+                "xy_bound_m": 0.002,
+            },
+        ),
     ):
         (tmp_path / name).mkdir()
         _write_tiny_flow_checkpoint(tmp_path / name / "policy.pt", **meta)
     runs = {}
-    for name in ("plain", "sweep"):
+    for name in ("plain", "sweep", "bound"):
         pol = ev.load_any(tmp_path / name)[0]
         runs[name] = [
             ev.evaluate(pol, cfg, name="p", env_factory=ev.make_fake_env, progress=False, **kw)
@@ -508,10 +516,14 @@ def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_pat
         ]
     a, b, par = runs["sweep"]
     assert a.trials == b.trials == par.trials
+    bounded, again, bpar = runs["bound"]
+    assert bounded.trials == again.trials == bpar.trials
     pol, _, source = ev.load_any(tmp_path / "sweep")
     assert pol.sweep.step == pytest.approx(math.radians(2.0))
     assert source["yaw_sweep_deg"] == 2.0  # traced in the evaluation's summary
     assert "yaw_sweep_deg" not in ev.load_any(tmp_path / "plain")[2]
+    assert "xy_bound_mm" not in source
+    assert ev.load_any(tmp_path / "bound")[2]["xy_bound_mm"] == 2.0
     assert [t.theta_final for t in a.trials] != [t.theta_final for t in runs["plain"][0].trials]
 
 

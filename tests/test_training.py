@@ -329,6 +329,7 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     trained, policy = ck["agent"]["actor"], torch.load(run / "policy.pt", weights_only=True)
     assert policy["meta"]["calibration_gains"] == cal["gains"]
     assert policy["meta"]["yaw_sweep_rad"] == cal["yaw_sweep_rad"]
+    assert policy["meta"]["xy_bound_m"] == cal["xy_bound_m"]
     actor = load_policy(run).actor
     head = next(n for n, m in actor.named_modules() if m is output_layer(actor))
     g = torch.tensor(cal["gains"], dtype=torch.float32)
@@ -407,6 +408,22 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     helps = [c for c in sweeps if c["return"] > cal["return_kept"]]
     best = max(helps, key=lambda c: c["return"])["deg"] if helps else 0.0
     assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(best))
+    # the x, y bound: replayed on the same episodes with the gains and the sweep kept; kept
+    # where it returns more than without
+    assert cal["return_before_bound"] == pytest.approx(
+        max([cal["return_kept"]] + [c["return"] for c in helps])
+    )
+    again = trainer.calibration_attempts(
+        cfg.calibration.episodes,
+        gains=kept,
+        yaw_sweep=cal["yaw_sweep_rad"],
+        xy_bound=cfg.env.xy_range,
+    )
+    assert cal["xy_bound_return"] == pytest.approx(float(again.returns.mean()))
+    bounded = cal["xy_bound_return"] > cal["return_before_bound"]
+    assert cal["xy_bound_m"] == (cfg.env.xy_range if bounded else 0.0)
+    meta = torch.load(run / "policy.pt", weights_only=True)["meta"]
+    assert meta["xy_bound_m"] == cal["xy_bound_m"]
     trainer.close()
     # the same run calibrated again by the critic, from the command line; no training
     before = load_checkpoint(run / "checkpoint.pt")
@@ -429,6 +446,13 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     assert ck["calibration"]["yaw_sweep_rad"] == 0.0
     assert list(ck["config"]["calibration"]["yaw_sweep_deg"]) == []
     assert load_policy(run).sweep.step == 0.0
+    # and without the bound
+    assert cli.main(["calibrate", str(run), "--episodes", "3", "--no-xy-bound"]) == 0
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["calibration"]["xy_bound_return"] is None
+    assert ck["calibration"]["xy_bound_m"] == 0.0
+    assert ck["config"]["calibration"]["xy_bound"] is False
+    assert load_policy(run).bound.radius == 0.0
     with pytest.raises(ValueError, match="calibration.method"):
         C.CalibrationConfig(method="oracle")
     with pytest.raises(ValueError, match="only RL runs"):
@@ -457,7 +481,9 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     asked = []
 
     # then the yaw sweep on top of the gains kept: 1.5 deg 1.4, 2 deg 1.9, 2.5 deg 1.7 (with
-    # the gains kept), and 0.9 / 0.95 / 0.7 with the actor as trained (the second trainer below)
+    # the gains kept), and 0.9 / 0.95 / 0.7 with the actor as trained (the second trainer below);
+    # last the x, y bound on top of both: 2.1 (kept: more than 1.9), and 0.99 with neither (not
+    # kept: less than the actor as trained, 1.0)
     swept = {
         ((1.0, 1.0, 0.5), 1.5): 1.4,
         ((1.0, 1.0, 0.5), 2.0): 1.9,
@@ -466,13 +492,18 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
         ((1.0, 1.0, 1.0), 2.0): 0.95,
         ((1.0, 1.0, 1.0), 2.5): 0.7,
     }
-    asked = []
+    bounded = {((1.0, 1.0, 0.5), 2.0): 2.1, ((1.0, 1.0, 1.0), 0.0): 0.99}
+    asked, asked_bound = [], []
 
-    def attempts(episodes, first=0, gains=None, yaw_sweep=0.0):
+    def attempts(episodes, first=0, gains=None, yaw_sweep=0.0, xy_bound=0.0):
         g = (1.0, 1.0, 1.0) if gains is None else tuple(float(v) for v in gains)
         deg = round(float(np.degrees(yaw_sweep)), 9)
-        asked.append((g, deg))
-        ret = swept[(g, deg)] if deg else table[g]
+        if xy_bound:
+            asked_bound.append((g, deg, xy_bound))
+            ret = bounded[(g, deg)]
+        else:
+            asked.append((g, deg))
+            ret = swept[(g, deg)] if deg else table[g]
         z = np.zeros((4, 3))
         return Rollouts(z, z, 4, np.full(2, ret), np.zeros(2, dtype=bool))
 
@@ -495,6 +526,9 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     ]
     assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
     assert policy["meta"]["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
+    assert asked_bound == [((1.0, 1.0, 0.5), 2.0, cfg.env.xy_range)]
+    assert cal["return_before_bound"] == 1.9 and cal["xy_bound_return"] == 2.1
+    assert cal["xy_bound_m"] == cfg.env.xy_range == policy["meta"]["xy_bound_m"]
     # without the fallback the proposal is simply rejected
     trainer = Trainer(
         dataclasses.replace(
@@ -510,6 +544,10 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     # no sweep returns more than the actor as trained (1.0): none is kept
     assert trainer.calibration["yaw_sweep_rad"] == 0.0
     assert trainer.policy()["meta"]["yaw_sweep_rad"] == 0.0
+    # nor the bound, which returns less than the actor as trained
+    assert asked_bound[-1] == ((1.0, 1.0, 1.0), 0.0, cfg.env.xy_range)
+    assert trainer.calibration["xy_bound_m"] == 0.0
+    assert trainer.policy()["meta"]["xy_bound_m"] == 0.0
     trainer.close()
     with pytest.raises(ValueError, match="yaw_sweep_deg"):
         C.CalibrationConfig(yaw_sweep_deg=(2.0, 3.0))

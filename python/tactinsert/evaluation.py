@@ -865,6 +865,9 @@ def load_any(spec: str | Path) -> tuple[Any, str, dict[str, Any]]:
     sweep = getattr(pol, "sweep", None)
     if sweep is not None and sweep.step:  # a calibrated yaw sweep (agents.search)
         source["yaw_sweep_deg"] = round(math.degrees(sweep.step), 6)
+    bound = getattr(pol, "bound", None)
+    if bound is not None and bound.radius:  # a calibrated x, y bound (agents.search)
+        source["xy_bound_mm"] = round(1e3 * bound.radius, 6)
     return pol, str(name), source
 
 

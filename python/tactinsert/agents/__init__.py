@@ -2,8 +2,8 @@
 
 ``load_policy(path)`` turns a saved run (its folder, ``policy.pt`` or ``checkpoint.pt``) into a
 ``Policy``: one observation in, one deterministic action in [-1, 1]^3 out (plus, for a run whose
-calibration kept one, the turn of a yaw sweep that counts the episode's attempts:
-``agents.search``).
+calibration kept them, the turn of a yaw sweep that counts the episode's attempts and a bound
+on the hand's travel from its start: ``agents.search``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from torch import nn
 
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.search import YawSweep
+from tactinsert.agents.search import XYBound, YawSweep
 from tactinsert.agents.sl import SLPolicy
 from tactinsert.agents.td3 import TD3, TD3Config
 
@@ -30,6 +30,7 @@ __all__ = [
     "TD3",
     "TD3Config",
     "TwinCritic",
+    "XYBound",
     "YawSweep",
     "build_actor",
     "load_policy",
@@ -52,16 +53,20 @@ class ActorPolicy:
     A calibrated RL run may add a yaw sweep (``meta["yaw_sweep_rad"]`` > 0, chosen by
     ``Trainer.calibrate``; ``tactinsert.agents.search``): ``act`` then adds the sweep's turn to
     the actor's yaw, and ``reset()`` (the evaluation calls it before every trial) starts the
-    sweep again. ``act_batch`` is always the actor alone.
+    sweep again. It may also bound the hand's travel from the episode's start
+    (``meta["xy_bound_m"]`` > 0: ``agents.search.XYBound``), applied after the sweep.
+    ``act_batch`` is always the actor alone.
     """
 
     def __init__(self, actor: nn.Module, meta: dict[str, Any] | None = None) -> None:
         self.actor = actor.eval()
         self.meta = dict(meta or {})
         self.sweep = YawSweep.from_meta(self.meta)
+        self.bound = XYBound.from_meta(self.meta)
 
     def reset(self, seed: int | None = None) -> None:
         self.sweep.reset(seed)
+        self.bound.reset(seed)
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
@@ -70,7 +75,7 @@ class ActorPolicy:
         return self.actor(x).cpu().numpy().astype(np.float32)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return self.sweep.apply(self.act_batch(np.asarray(obs)[None])[0])
+        return self.bound.apply(self.sweep.apply(self.act_batch(np.asarray(obs)[None])[0]))
 
 
 def policy_payload(actor: nn.Module, spec: ActorSpec, **meta: Any) -> dict[str, Any]:

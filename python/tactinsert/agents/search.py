@@ -1,4 +1,4 @@
-"""A yaw sweep for a trained actor whose observation does not tell the yaw's sign.
+"""Search over an episode's attempts for a trained actor: a yaw sweep and an x, y bound.
 
 The actor of the paper is memoryless: one action per observation. Where the observation does not
 carry the sign of the yaw error (a blocked cuboid at +7 and at -7 degrees feel alike to the
@@ -18,6 +18,11 @@ the yaw's unit action, so the pattern is never clipped by itself) and the offset
 memory across attempts, of its own turns only. The calibration (``Trainer.calibrate``) tries a
 few steps on its episodes and keeps one only if it returns more than none; ``ActorPolicy``
 applies the one a run kept (``meta["yaw_sweep_rad"]``).
+
+``XYBound`` keeps the hand within the training's error range of its start, where the target
+must be: a move past it goes toward the mirror image instead. The calibration tries it on top
+of the sweep kept and keeps it if it returns more (``meta["xy_bound_m"]``). Both are our
+additions, not the paper's; a run calibrated with neither is the paper's memoryless policy.
 """
 
 from __future__ import annotations
@@ -80,3 +85,80 @@ class YawSweep:
         if self.step > 0.0:
             a[YAW] = np.clip(a[YAW] + self.turn(), -1.0, 1.0)
         return a
+
+
+XY = slice(0, 2)  # the action's translation components (dx, dy)
+ENV_ACTION_SCALE = (0.006, 0.006, math.radians(10.0))  # tactinsert.env.ACTION_SCALE (m, m, rad)
+
+
+def _rot2(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+class XYBound:
+    """Keeps the hand within ``radius`` (m, per axis) of where its episode started.
+
+    The target lies within the error range of the start (training: 6 mm), so a move that
+    would take the hand past ``radius`` on an axis leads away from every place the target can
+    be: the actor reads that axis the wrong way there, or overshoots. Instead the hand heads for
+    the mirror image of where it is, across the start, on that axis (at most ``radius`` out),
+    as far as one action moves it (from the edge: back to the start): toward the side it
+    has not looked at. Without the bound, an actor whose x reads the wrong way (the flow
+    carries little of x per attempt: probe x R^2 0.22-0.50) walks the object out of the
+    episode's 12 mm bound; with a plain clip at ``radius`` it stays at the edge until its
+    attempts run out; the mirror inserts more than either (``docs/results.md``, session 9).
+
+    The hand's pose is tracked from the actions themselves, in the start's frame (translations
+    are in the gripper's frame, which turns with the yaw actions), so the bound needs nothing
+    the policy does not know. ``radius = 0`` leaves actions as they are. ``reset()`` starts a
+    new episode. Actions are clipped to [-1, 1] before they are followed, as the env does.
+    """
+
+    def __init__(self, radius: float = 0.0, action_scale: Any = ENV_ACTION_SCALE) -> None:
+        radius = float(radius)
+        scale = np.asarray(action_scale, np.float64).reshape(-1)
+        if scale.shape != (3,) or not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+            raise ValueError(f"xy bound: action_scale must be 3 values > 0, got {action_scale}")
+        if not (math.isfinite(radius) and radius >= 0.0):
+            raise ValueError(f"xy bound: radius must be >= 0 m, got {radius}")
+        self.radius = radius
+        self.action_scale = scale
+        self.reset()
+
+    @classmethod
+    def from_meta(cls, meta: Mapping[str, Any]) -> XYBound:
+        """The bound a saved policy's meta asks for (none when it names no radius)."""
+        radius = float(meta.get("xy_bound_m") or 0.0)
+        if radius == 0.0:
+            return cls()
+        scale = meta.get("action_scale")
+        if scale is None:
+            raise ValueError("policy meta: xy_bound_m needs action_scale beside it")
+        return cls(radius, scale)
+
+    def reset(self, seed: int | None = None) -> None:
+        """A new episode: the hand is at its start (``seed`` unused)."""
+        self.xy = np.zeros(2)  # hand position from the start, in the start's frame (m)
+        self.yaw = 0.0  # hand yaw from the start (rad)
+        self.mirrored = 0  # moves replaced by a mirror jump this episode
+
+    def apply(self, action: np.ndarray) -> np.ndarray:
+        """``action`` (clipped to [-1, 1]) with its translation bounded; a new float32 array."""
+        a = np.clip(np.array(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        scale = self.action_scale
+        if self.radius > 0.0:
+            to_start = _rot2(self.yaw)
+            new = self.xy + to_start @ (a[XY] * scale[XY])
+            out = np.abs(new) > self.radius
+            if out.any():
+                mirror = -np.sign(new) * np.minimum(np.abs(self.xy), self.radius)
+                new = np.where(out, mirror, new)
+                move = to_start.T @ (new - self.xy) / scale[XY]  # unit actions, gripper frame
+                # shortened as a whole, not clipped per axis: the hand stays on the segment
+                # between two points within the bound, so within it
+                a[XY] = move / max(1.0, float(np.abs(move).max()))
+                self.mirrored += 1
+        self.xy = self.xy + _rot2(self.yaw) @ (a[XY] * scale[XY])
+        self.yaw += float(a[YAW] * scale[YAW])
+        return a.astype(np.float32)

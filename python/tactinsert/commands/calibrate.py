@@ -16,7 +16,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the corrective action, 'critic' maximises the critic's value; the gains are adopted "
         "only if the same episodes, run with them, return more; then a yaw sweep over the "
         "attempts (offsets 0, +s, -s, +2s, -2s; s = 1.5, 2 or 2.5 degrees) is tried on top "
-        "(tactinsert.agents.search) and kept if it returns more than none. Training does this at "
+        "(tactinsert.agents.search) and kept if it returns more than none, and last a bound on the "
+        "hand's travel from the episode's start (the training's error range; a move past it "
+        "heads for the mirror image) is tried on top and kept if it returns more. Training does "
+        "this at "
         "its end; this command redoes it with another method or number of episodes, or "
         "calibrates a run trained before calibration existed. The actor as trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
@@ -33,6 +36,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="sweep steps to try (default: the config's, 1.5 2 2.5); none given: no sweep, the "
         "paper's memoryless policy",
     )
+    p.add_argument(
+        "--xy-bound",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="try the bound of the hand's travel at the training's error range (default: the "
+        "config's, yes); --no-xy-bound: never",
+    )
     p.set_defaults(func=run)
 
 
@@ -40,7 +50,11 @@ def run(args: argparse.Namespace) -> int:
     from tactinsert.training import recalibrate
 
     cal = recalibrate(
-        args.run, method=args.method, episodes=args.episodes, yaw_sweep_deg=args.yaw_sweep_deg
+        args.run,
+        method=args.method,
+        episodes=args.episodes,
+        yaw_sweep_deg=args.yaw_sweep_deg,
+        xy_bound=args.xy_bound,
     )
     gains = ", ".join(f"{g:.2f}" for g in cal["proposed_gains"])
     v = cal["validation"]
@@ -56,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
         if cal.get("yaw_sweep_candidates")
         else ""
     )
+    bound_mm = 1e3 * float(cal.get("xy_bound_m") or 0.0)
+    if cal.get("xy_bound_return") is not None:
+        sweep += f"; x, y bound {f'at {bound_mm:g} mm' if bound_mm else 'not kept'}"
     print(
         f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
         f"{cal['episodes']} episodes in the {cal['env']}; mean return {v['return_trained']:.2f} "

@@ -94,7 +94,9 @@ class CalibrationConfig:
     proposal (0.34, 0, 0) would have stopped its y steps was left moving its yaw at random
     (docs/results.md, session 6). Last, a yaw sweep over the attempts (``yaw_sweep_deg``) is
     tried on top of the gains kept: the actors cannot read the yaw's sign, so they do not turn
-    (docs/results.md, session 8)."""
+    (docs/results.md, session 8). Then, with ``xy_bound``, the hand's travel from an episode's
+    start is bounded by the training's error range (``env.xy_range``) on top of what was kept,
+    kept if it returns more (docs/results.md, session 9)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
     method: str = "regression"
@@ -105,6 +107,9 @@ class CalibrationConfig:
     # the same episodes with the gains kept; the one that returns most is kept if it returns
     # more than none (tactinsert.agents.search has the reason). Empty: no sweep.
     yaw_sweep_deg: tuple[float, ...] = (1.5, 2.0, 2.5)
+    # Try the bound of the hand's travel at env.xy_range (agents.search.XYBound) on the same
+    # episodes with the gains and sweep kept; kept if it returns more than without.
+    xy_bound: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in ("critic", "regression"):

@@ -42,7 +42,7 @@ from tactinsert.agents import policy_payload
 from tactinsert.agents.calibration import critic_gains, mean_q
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.search import YAW, YawSweep
+from tactinsert.agents.search import YAW, XYBound, YawSweep
 from tactinsert.agents.sl import (
     error_to_action,
     fit_regression,
@@ -483,9 +483,11 @@ class Trainer:
         first: int = 0,
         gains: np.ndarray | None = None,
         yaw_sweep: float = 0.0,
+        xy_bound: float = 0.0,
     ) -> Rollouts:
         """Episodes ``first``, ... of the deterministic actor (scaled by ``gains`` if given, with
-        a yaw sweep of ``yaw_sweep`` rad steps: ``agents.search``) in the last stage: objects in
+        a yaw sweep of ``yaw_sweep`` rad steps and a bound of ``xy_bound`` m on the hand's travel:
+        ``agents.search``) in the last stage: objects in
         turn, env seeds of their own (the same episodes for any gains), no draw from the
         trainer's RNG, so a later resume stays exact."""
         stage = self.cfg.curriculum.stages[-1]
@@ -494,6 +496,7 @@ class Trainer:
             actor = copy.deepcopy(actor)
             scale_output_rows(actor, np.asarray(gains))
         sweep = YawSweep(yaw_sweep, float(self.scale[YAW]))
+        bound = XYBound(xy_bound, self.scale)
         states, actions, returns, successes = [], [], [], []
         attempts = 0
         for i in range(first, first + episodes):
@@ -501,6 +504,7 @@ class Trainer:
             seed = episode_seed(self.cfg.seed, _SEED_CALIB, i)
             obs, info = self.env.reset(seed=seed, options={"env": stage.env, "object": obj})
             sweep.reset()
+            bound.reset()
             over = bool(
                 info.get("done_at_reset", False)
                 or info.get("success", False)
@@ -510,7 +514,7 @@ class Trainer:
             while not over:
                 with torch.no_grad():
                     x = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
-                    a = sweep.apply(actor(x).squeeze(0).cpu().numpy())
+                    a = bound.apply(sweep.apply(actor(x).squeeze(0).cpu().numpy()))
                 states.append(self.state_of(info))
                 actions.append(a)
                 obs, r, term, trunc, info = self.env.step(a)
@@ -537,7 +541,8 @@ class Trainer:
         gain alone is tried on the same episodes; the best of those that return more is
         adopted. Last, each step of ``yaw_sweep_deg`` is tried on the same episodes with the
         gains kept (``agents.search``), and the one that returns most is kept if it returns
-        more than none."""
+        more than none; then, with ``xy_bound``, the same with the hand's travel bounded by the
+        training's error range on top of what was kept."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
@@ -583,13 +588,31 @@ class Trainer:
         kept_return = float(kept.returns.mean())
         helps = [(d, r) for d, r in sweep_runs if r.returns.mean() > kept_return]
         sweep_deg = max(helps, key=lambda dr: dr[1].returns.mean())[0] if helps else 0.0
+        before_bound = max([kept_return] + [float(r.returns.mean()) for _, r in helps])
+        # Then the hand's travel bounded by the training's error range (agents.search.XYBound),
+        # on top of the gains and sweep kept; kept if it returns more than without.
+        bound_run = None
+        if c.xy_bound:
+            bound_run = self.calibration_attempts(
+                c.episodes,
+                gains=np.asarray(gains) if adopted else None,
+                yaw_sweep=math.radians(sweep_deg),
+                xy_bound=self.cfg.env.xy_range,
+            )
+        bound_return = None if bound_run is None else float(bound_run.returns.mean())
+        bound_m = (
+            self.cfg.env.xy_range
+            if bound_return is not None and bound_return > before_bound
+            else 0.0
+        )
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
             "episodes": c.episodes,
             "env_attempts": trained.attempts
             + sum(r.attempts for _, r in candidates)
-            + sum(r.attempts for _, r in sweep_runs),
+            + sum(r.attempts for _, r in sweep_runs)
+            + (0 if bound_run is None else bound_run.attempts),
             "method": c.method,
             "gains": gains,
             "yaw_sweep_rad": math.radians(sweep_deg),  # 0: none (agents.search)
@@ -598,6 +621,10 @@ class Trainer:
                 for d, r in sweep_runs
             ],
             "return_kept": kept_return,  # the same episodes with the gains kept, no sweep
+            "xy_bound_m": bound_m,  # 0: none (agents.search.XYBound)
+            "xy_bound_return": bound_return,  # None: not tried
+            "xy_bound_success": None if bound_run is None else float(bound_run.successes.mean()),
+            "return_before_bound": before_bound,  # the gains and sweep kept, no bound
             "proposed_gains": proposed,
             "adopted": adopted,
             "candidates": [  # every set of gains tried on the same episodes
@@ -637,6 +664,12 @@ class Trainer:
                     f"; yaw sweep ({tried}; {kept_return:.2f} without): "
                     + (f"{sweep_deg:g} deg steps kept" if sweep_deg else "none kept")
                     if sweep_runs
+                    else ""
+                )
+                + (
+                    f"; x, y bound at {1e3 * self.cfg.env.xy_range:g} mm ({bound_return:.2f}, "
+                    f"{before_bound:.2f} without): " + ("kept" if bound_m else "not kept")
+                    if bound_return is not None
                     else ""
                 ),
                 flush=True,
@@ -726,6 +759,9 @@ class Trainer:
             yaw_sweep_rad=0.0
             if self.calibration is None
             else float(self.calibration.get("yaw_sweep_rad", 0.0)),
+            xy_bound_m=0.0
+            if self.calibration is None
+            else float(self.calibration.get("xy_bound_m", 0.0)),
         )
 
     def checkpoint(self) -> dict[str, Any]:
@@ -883,9 +919,11 @@ def recalibrate(
     episodes: int | None = None,
     progress: bool = True,
     yaw_sweep_deg: tuple[float, ...] | None = None,
+    xy_bound: bool | None = None,
 ) -> dict[str, Any]:
     """Calibrate a finished RL run again, by ``method`` and/or on ``episodes`` episodes and/or
-    with the sweep steps ``yaw_sweep_deg`` (empty: no sweep; default: its config's), and rewrite
+    with the sweep steps ``yaw_sweep_deg`` (empty: no sweep; default: its config's) and/or with
+    the x, y bound tried or not (``xy_bound``; default: its config's), and rewrite
     its policy.pt, checkpoint, calibration.json, config.json and summary.json. The actor as
     trained is untouched; returns the new calibration."""
     run = Path(run)
@@ -896,7 +934,12 @@ def recalibrate(
     cfg = TrainConfig.from_dict(ck["config"])
     if cfg.algo != "td3":
         raise ValueError(f"recalibrate: {run} is an {cfg.algo!r} run; only RL runs have a critic")
-    given = (("method", method), ("episodes", episodes), ("yaw_sweep_deg", yaw_sweep_deg))
+    given = (
+        ("method", method),
+        ("episodes", episodes),
+        ("yaw_sweep_deg", yaw_sweep_deg),
+        ("xy_bound", xy_bound),
+    )
     over = {k: v for k, v in given if v is not None}
     if "yaw_sweep_deg" in over:
         over["yaw_sweep_deg"] = tuple(float(d) for d in over["yaw_sweep_deg"])
