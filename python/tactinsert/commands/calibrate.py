@@ -16,11 +16,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the corrective action, 'critic' maximises the critic's value; the gains are adopted "
         "only if the same episodes, run with them, return more; then a yaw sweep over the "
         "attempts (offsets 0, +s, -s, +2s, -2s; s = 1.5, 2 or 2.5 degrees) is tried on top "
-        "(tactinsert.agents.search) and kept if it returns more than none, and last a bound on the "
-        "hand's travel from the episode's start (the training's error range; a move past it "
+        "(tactinsert.agents.search) and kept if it returns more than none, and last a bound on "
+        "the hand's travel from the episode's start (the training's error range; a move past it "
         "heads for the mirror image) is tried on top and kept if it returns more. Training does "
-        "this at "
-        "its end; this command redoes it with another method or number of episodes, or "
+        "this at its end; this command redoes it with another method or number of episodes, or "
         "calibrates a run trained before calibration existed. The actor as trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
     )
