@@ -37,6 +37,17 @@ YAW = 2  # the action's yaw component (dx, dy, dtheta)
 PATTERN = (0, 1, -1, 2, -2)  # yaw offsets from the episode's start, in steps, visited in turn
 
 
+def _named_in_meta(meta: Mapping[str, Any], key: str) -> tuple[float, Any] | None:
+    """``meta[key]`` and the ``action_scale`` it needs beside it; None where it is 0 or absent."""
+    value = float(meta.get(key) or 0.0)
+    if value == 0.0:
+        return None
+    scale = meta.get("action_scale")
+    if scale is None:
+        raise ValueError(f"policy meta: {key} needs action_scale beside it")
+    return value, scale
+
+
 class YawSweep:
     """Adds the turn that takes the yaw to the next offset of ``PATTERN`` x ``step`` (rad).
 
@@ -61,12 +72,10 @@ class YawSweep:
     @classmethod
     def from_meta(cls, meta: Mapping[str, Any]) -> YawSweep:
         """The sweep a saved policy's meta asks for (none when it names no step)."""
-        step = float(meta.get("yaw_sweep_rad") or 0.0)
-        if step == 0.0:
+        named = _named_in_meta(meta, "yaw_sweep_rad")
+        if named is None:
             return cls()
-        scale = meta.get("action_scale")
-        if scale is None:
-            raise ValueError("policy meta: yaw_sweep_rad needs action_scale beside it")
+        step, scale = named
         return cls(step, float(np.asarray(scale, np.float64).reshape(-1)[YAW]))
 
     def reset(self, seed: int | None = None) -> None:
@@ -129,13 +138,8 @@ class XYBound:
     @classmethod
     def from_meta(cls, meta: Mapping[str, Any]) -> XYBound:
         """The bound a saved policy's meta asks for (none when it names no radius)."""
-        radius = float(meta.get("xy_bound_m") or 0.0)
-        if radius == 0.0:
-            return cls()
-        scale = meta.get("action_scale")
-        if scale is None:
-            raise ValueError("policy meta: xy_bound_m needs action_scale beside it")
-        return cls(radius, scale)
+        named = _named_in_meta(meta, "xy_bound_m")
+        return cls() if named is None else cls(*named)
 
     def reset(self, seed: int | None = None) -> None:
         """A new episode: the hand is at its start (``seed`` unused)."""
