@@ -1,7 +1,8 @@
 """What a memory of the hand's own moves adds to a calibrated RL run's x, y (issue 7).
 
 The calibrated RL* corrects x by only 0.28 of what its actor asks (the flow carries little of x
-per attempt), and 5 % of its training-object trials walk out of the episode's 12 mm bound in x.
+per attempt), and 3.8 % of its training-object trials (4.5 % of all) walk out of the episode's
+12 mm bound in x.
 Each variant wraps the run's deployed policy (its gains and yaw sweep; any x, y bound of its own
 removed) and changes only the x, y of its actions, with nothing the policy does not know (its
 own moves, tracked in the start's frame, and the training's error range ``--radius``):

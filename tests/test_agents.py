@@ -491,8 +491,8 @@ def test_xy_bound_tracks_the_hand_and_mirrors_a_move_past_its_radius() -> None:
     for step in ([0.5, 0.25, 0.0], [0.25, -0.5, 0.0]):
         np.testing.assert_array_equal(b.apply(np.array(step)), np.float32(step))
     np.testing.assert_allclose(b.xy, [0.0045, -0.0015], atol=1e-12)
-    # x would reach 7.5 mm: the hand heads for (-4.5, 0) mm instead (y as asked), a move of
-    # (-1.5, 0.25) unit actions shortened as a whole to one unit on x
+    # x would reach 7.5 mm: the hand heads for x = -4.5 mm instead (y where it was asked to
+    # go), a move of (-1.5, 0.25) unit actions shortened as a whole to one unit on x
     out = b.apply(np.array([0.5, 0.25, 0.0]))
     np.testing.assert_allclose(out, [-1.0, 0.25 / 1.5, 0.0], atol=1e-6)
     np.testing.assert_allclose(b.xy, [-0.0015, -0.0005], atol=1e-9)
@@ -512,12 +512,22 @@ def test_xy_bound_tracks_the_hand_and_mirrors_a_move_past_its_radius() -> None:
     out = turn.apply(np.array([0.75, 0.0, 0.0]))  # y would reach 7.5 mm: mirror to -3 mm
     np.testing.assert_allclose(out[:2], [-1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(turn.xy, [0.0, -0.003], atol=1e-9)
+    # a turned move can leave the radius from the start itself: clipped at the radius there
+    # (no mirror image of the start to head for). After 45 degrees, the gripper's (6, 6) mm is
+    # the start's (0, 8.49) mm: the hand goes to (0, 6) mm, (4.24, 4.24) mm in the gripper
+    cut = XYBound(0.006, scale)
+    for _ in range(9):
+        cut.apply(np.array([0.0, 0.0, 0.5]))
+    out = cut.apply(np.array([1.0, 1.0, 0.0]))
+    np.testing.assert_allclose(out[:2], [np.sqrt(0.5), np.sqrt(0.5)], atol=1e-6)
+    np.testing.assert_allclose(cut.xy, [0.0, 0.006], atol=1e-9)
+    assert cut.mirrored == 1
     # the hand never leaves the radius, whatever the actor asks
     rng = np.random.default_rng(0)
     walk = XYBound(0.006, scale)
     for _ in range(200):
         walk.apply(rng.uniform(-1.5, 1.5, 3))
-        assert np.all(np.abs(walk.xy) <= 0.006 + 1e-12)
+        assert np.all(np.abs(walk.xy) <= 0.006 + 1e-9)  # to the float32 of the actions
     for bad in (-0.001, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="radius"):
             XYBound(bad, scale)
@@ -527,6 +537,58 @@ def test_xy_bound_tracks_the_hand_and_mirrors_a_move_past_its_radius() -> None:
         XYBound.from_meta({"xy_bound_m": 0.006})
     assert XYBound.from_meta({}).radius == 0.0
     assert XYBound.from_meta({"xy_bound_m": 0.006, "action_scale": scale.tolist()}).radius == 0.006
+
+
+def test_xy_bound_follows_the_hand_as_the_env_moves_it() -> None:
+    """The bound's travel is the hand's own, from the env's action model: random actions at a
+    random start (yaw error, object off the hand's centre) moved by ``attempt.apply_action``
+    as ``env.step`` does (clipped, times ``ACTION_SCALE``); the hand's displacement from its
+    start, seen in its start's frame, is ``bound.xy`` and stays within the radius."""
+    from tactinsert import env as E
+    from tactinsert.agents.search import ENV_ACTION_SCALE, XYBound
+    from tactinsert.attempt import apply_action, hand_pose_for_error
+
+    assert ENV_ACTION_SCALE == tuple(E.ACTION_SCALE)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        offset = tuple(rng.uniform(-0.002, 0.002, 2))
+        error = np.array([*rng.uniform(-0.006, 0.006, 2), rng.uniform(-0.17, 0.17)])
+        start = hand_pose_for_error(error, offset)
+        c, s_ = np.cos(start[2]), np.sin(start[2])
+        to_start = np.array([[c, s_], [-s_, c]])  # R(-yaw0)
+        bound = XYBound(0.005, E.ACTION_SCALE)
+        for _ in range(40):
+            a = bound.apply(rng.uniform(-1.5, 1.5, 3))
+            error = apply_action(error, np.clip(a, -1, 1) * E.ACTION_SCALE, offset)
+            hand = hand_pose_for_error(error, offset)
+            moved = to_start @ (hand[:2] - start[:2])
+            np.testing.assert_allclose(moved, bound.xy, atol=1e-9)
+            np.testing.assert_allclose(hand[2] - start[2], bound.yaw, atol=1e-9)
+            assert np.all(np.abs(moved) <= 0.005 + 1e-9)
+        assert bound.mirrored > 0
+
+
+def test_bound_radius_holds_every_target_of_the_error_range() -> None:
+    """Errors uniform in +-6 mm and +-10 degrees: seen from the hand's start, the target (the
+    hand's displacement that zeroes the error, with the object at the hand's centre) lies
+    within the radius on each axis, and the square's corners come close to it."""
+    from tactinsert.agents.search import bound_radius
+
+    r, t = 0.006, np.radians(10.0)
+    assert bound_radius(r, t) == pytest.approx(0.006 * (np.cos(t) + np.sin(t)))  # 6.95 mm
+    assert bound_radius(r, 0.0) == r
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-r, r, (20000, 2))
+    yaw = rng.uniform(-t, t, 20000)
+    c, s = np.cos(yaw), np.sin(yaw)
+    # the hand at (x, y) turned by yaw; the target at the origin, in the hand's frame
+    seen = np.stack([-(c * xy[:, 0] + s * xy[:, 1]), -(-s * xy[:, 0] + c * xy[:, 1])], 1)
+    assert np.abs(seen).max() <= bound_radius(r, t)
+    assert np.abs(seen).max() > 0.98 * bound_radius(r, t)
+    assert (np.abs(seen) > r).any(axis=1).mean() > 0.01  # a box of xy_range leaves targets out
+    for bad in ((-0.001, t), (r, -0.1), (r, float("nan")), (float("inf"), t)):
+        with pytest.raises(ValueError, match="bound radius"):
+            bound_radius(*bad)
 
 
 class _QuadraticCritic(torch.nn.Module):

@@ -518,6 +518,7 @@ def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_pat
     assert a.trials == b.trials == par.trials
     bounded, again, bpar = runs["bound"]
     assert bounded.trials == again.trials == bpar.trials
+    assert bounded.trials != a.trials  # the bound did act, so its restarts were tested
     pol, _, source = ev.load_any(tmp_path / "sweep")
     assert pol.sweep.step == pytest.approx(math.radians(2.0))
     assert source["yaw_sweep_deg"] == 2.0  # traced in the evaluation's summary

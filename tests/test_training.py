@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import signal
 
@@ -408,8 +409,10 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     helps = [c for c in sweeps if c["return"] > cal["return_kept"]]
     best = max(helps, key=lambda c: c["return"])["deg"] if helps else 0.0
     assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(best))
-    # the x, y bound: replayed on the same episodes with the gains and the sweep kept; kept
-    # where it returns more than without
+    # the x, y bound: replayed on the same episodes with the gains and the sweep kept, at the
+    # half-width of the square of errors turned by up to theta_range; kept where it returns
+    # more than without
+    radius = cfg.env.xy_range * (math.cos(cfg.env.theta_range) + math.sin(cfg.env.theta_range))
     assert cal["return_before_bound"] == pytest.approx(
         max([cal["return_kept"]] + [c["return"] for c in helps])
     )
@@ -417,11 +420,11 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
         cfg.calibration.episodes,
         gains=kept,
         yaw_sweep=cal["yaw_sweep_rad"],
-        xy_bound=cfg.env.xy_range,
+        xy_bound=radius,
     )
     assert cal["xy_bound_return"] == pytest.approx(float(again.returns.mean()))
     bounded = cal["xy_bound_return"] > cal["return_before_bound"]
-    assert cal["xy_bound_m"] == (cfg.env.xy_range if bounded else 0.0)
+    assert cal["xy_bound_m"] == (radius if bounded else 0.0)
     meta = torch.load(run / "policy.pt", weights_only=True)["meta"]
     assert meta["xy_bound_m"] == cal["xy_bound_m"]
     trainer.close()
@@ -526,9 +529,12 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     ]
     assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
     assert policy["meta"]["yaw_sweep_rad"] == pytest.approx(np.radians(2.0))
-    assert asked_bound == [((1.0, 1.0, 0.5), 2.0, cfg.env.xy_range)]
+    # the square of errors turned by up to theta_range: its corners reach r (cos t + sin t)
+    radius = cfg.env.xy_range * (math.cos(cfg.env.theta_range) + math.sin(cfg.env.theta_range))
+    assert asked_bound == [((1.0, 1.0, 0.5), 2.0, pytest.approx(radius))]
     assert cal["return_before_bound"] == 1.9 and cal["xy_bound_return"] == 2.1
-    assert cal["xy_bound_m"] == cfg.env.xy_range == policy["meta"]["xy_bound_m"]
+    assert cal["xy_bound_m"] == pytest.approx(radius)
+    assert cal["xy_bound_m"] == policy["meta"]["xy_bound_m"]
     # without the fallback the proposal is simply rejected
     trainer = Trainer(
         dataclasses.replace(
@@ -545,7 +551,7 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     assert trainer.calibration["yaw_sweep_rad"] == 0.0
     assert trainer.policy()["meta"]["yaw_sweep_rad"] == 0.0
     # nor the bound, which returns less than the actor as trained
-    assert asked_bound[-1] == ((1.0, 1.0, 1.0), 0.0, cfg.env.xy_range)
+    assert asked_bound[-1] == ((1.0, 1.0, 1.0), 0.0, pytest.approx(radius))
     assert trainer.calibration["xy_bound_m"] == 0.0
     assert trainer.policy()["meta"]["xy_bound_m"] == 0.0
     trainer.close()

@@ -19,8 +19,9 @@ memory across attempts, of its own turns only. The calibration (``Trainer.calibr
 few steps on its episodes and keeps one only if it returns more than none; ``ActorPolicy``
 applies the one a run kept (``meta["yaw_sweep_rad"]``).
 
-``XYBound`` keeps the hand within the training's error range of its start, where the target
-must be: a move past it goes toward the mirror image instead. The calibration tries it on top
+``XYBound`` keeps the hand within the box, in its start's frame, where the target can be
+(``bound_radius``: the training's error range, turned by up to its yaw range): a move past it
+goes toward the mirror image instead. The calibration tries it on top
 of the sweep kept and keeps it if it returns more (``meta["xy_bound_m"]``). Both are our
 additions, not the paper's; a run calibrated with neither is the paper's memoryless policy.
 """
@@ -105,15 +106,36 @@ def _rot2(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def bound_radius(xy_range: float, theta_range: float) -> float:
+    """Half-width (m, per axis) of the box around the hand's start, in its start's frame, that
+    holds every place the target can be when errors are uniform in ``+-xy_range`` (m, per axis,
+    the target's frame) and ``+-theta_range`` (rad).
+
+    The error's square is seen from the hand turned by the yaw error, so its corners reach
+    ``xy_range * (cos t + sin t)`` on each axis of the start's frame (6.95 mm for 6 mm and 10
+    degrees): a box of ``xy_range`` alone would leave out targets near the square's corners.
+    Not included: the object's in-grasp offset from the hand, which the yaw turns on the way
+    (about 0.2 mm for a 1 mm offset and a 10 degree correction).
+    """
+    xy_range, theta_range = float(xy_range), float(theta_range)
+    if not (math.isfinite(xy_range) and xy_range >= 0.0):
+        raise ValueError(f"bound radius: xy_range must be >= 0 m, got {xy_range}")
+    if not (math.isfinite(theta_range) and 0.0 <= theta_range <= math.pi / 4):
+        raise ValueError(f"bound radius: theta_range must be in [0, pi/4] rad, got {theta_range}")
+    return xy_range * (math.cos(theta_range) + math.sin(theta_range))
+
+
 class XYBound:
     """Keeps the hand within ``radius`` (m, per axis) of where its episode started.
 
-    The target lies within the error range of the start (training: 6 mm), so a move that
-    would take the hand past ``radius`` on an axis leads away from every place the target can
-    be: the actor reads that axis the wrong way there, or overshoots. Instead the hand heads for
-    the mirror image of where it is, across the start, on that axis (at most ``radius`` out),
-    as far as one action moves it (from the edge: back to the start): toward the side it
-    has not looked at. Without the bound, an actor whose x reads the wrong way (the flow
+    The target lies within ``bound_radius(xy_range, theta_range)`` of the start on each axis of
+    the start's frame (training: 6.95 mm), so a move that would take the hand past that radius
+    on an axis leads away from every place the target can be: the actor reads that axis the
+    wrong way there, or overshoots. Instead the hand heads for the mirror image of where it
+    is, across the start, on that axis (at most ``radius`` out), as far as one action moves it
+    (from the edge: back to the start): toward the side it has not looked at. A move that
+    leaves the radius from the start or from the other side of it (a turned move can be longer
+    than the radius on one axis) is clipped at the radius instead. Without the bound, an actor whose x reads the wrong way (the flow
     carries little of x per attempt: probe x R^2 0.22-0.50) walks the object out of the
     episode's 12 mm bound; with a plain clip at ``radius`` it stays at the edge until its
     attempts run out; the mirror inserts more than either (``docs/results.md``, session 9).
@@ -154,15 +176,20 @@ class XYBound:
         if self.radius > 0.0:
             to_start = _rot2(self.yaw)
             new = self.xy + to_start @ (a[XY] * scale[XY])
-            out = np.abs(new) > self.radius
-            if out.any():
-                mirror = -np.sign(new) * np.minimum(np.abs(self.xy), self.radius)
-                new = np.where(out, mirror, new)
+            past = np.abs(new) > self.radius
+            if past.any():
+                # toward the mirror image where the hand is already on the side it would
+                # leave by; clipped at the radius where it comes from the start or across it
+                outward = np.sign(self.xy) == np.sign(new)
+                reach = np.where(outward, -np.minimum(np.abs(self.xy), self.radius), self.radius)
+                new = np.where(past, np.sign(new) * reach, new)
                 move = to_start.T @ (new - self.xy) / scale[XY]  # unit actions, gripper frame
                 # shortened as a whole, not clipped per axis: the hand stays on the segment
                 # between two points within the bound, so within it
                 a[XY] = move / max(1.0, float(np.abs(move).max()))
                 self.mirrored += 1
-        self.xy = self.xy + _rot2(self.yaw) @ (a[XY] * scale[XY])
-        self.yaw += float(a[YAW] * scale[YAW])
-        return a.astype(np.float32)
+        out = a.astype(np.float32)
+        followed = out.astype(np.float64)  # the move the env will make, to its float32
+        self.xy = self.xy + _rot2(self.yaw) @ (followed[XY] * scale[XY])
+        self.yaw += float(followed[YAW] * scale[YAW])
+        return out

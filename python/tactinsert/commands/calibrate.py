@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     )
     bound_mm = 1e3 * float(cal.get("xy_bound_m") or 0.0)
     if cal.get("xy_bound_return") is not None:
-        sweep += f"; x, y bound {f'at {bound_mm:g} mm' if bound_mm else 'not kept'}"
+        sweep += f"; x, y bound {f'at {bound_mm:.2f} mm' if bound_mm else 'not kept'}"
     print(
         f"{args.run}: {cal['method']} gains ({gains}) from {cal['points']} attempts of "
         f"{cal['episodes']} episodes in the {cal['env']}; mean return {v['return_trained']:.2f} "

@@ -95,8 +95,9 @@ class CalibrationConfig:
     (docs/results.md, session 6). Last, a yaw sweep over the attempts (``yaw_sweep_deg``) is
     tried on top of the gains kept: the actors cannot read the yaw's sign, so they do not turn
     (docs/results.md, session 8). Then, with ``xy_bound``, the hand's travel from an episode's
-    start is bounded by the training's error range (``env.xy_range``) on top of what was kept,
-    kept if it returns more (docs/results.md, session 9)."""
+    start is bounded by the box where the training's errors put the target (``env.xy_range``
+    turned by up to ``env.theta_range``: ``agents.search.bound_radius``) on top of what was
+    kept, kept if it returns more (docs/results.md, sessions 9 and 10)."""
 
     episodes: int = 80  # 0: no calibration, the policy is the actor as trained
     method: str = "regression"
@@ -107,7 +108,7 @@ class CalibrationConfig:
     # the same episodes with the gains kept; the one that returns most is kept if it returns
     # more than none (tactinsert.agents.search has the reason). Empty: no sweep.
     yaw_sweep_deg: tuple[float, ...] = (1.5, 2.0, 2.5)
-    # Try the bound of the hand's travel at env.xy_range (agents.search.XYBound) on the same
+    # Try the bound of the hand's travel (agents.search.XYBound, at bound_radius) on the same
     # episodes with the gains and sweep kept; kept if it returns more than without.
     xy_bound: bool = True
 

@@ -42,7 +42,7 @@ from tactinsert.agents import policy_payload
 from tactinsert.agents.calibration import critic_gains, mean_q
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.search import YAW, XYBound, YawSweep
+from tactinsert.agents.search import YAW, XYBound, YawSweep, bound_radius
 from tactinsert.agents.sl import (
     error_to_action,
     fit_regression,
@@ -542,7 +542,8 @@ class Trainer:
         adopted. Last, each step of ``yaw_sweep_deg`` is tried on the same episodes with the
         gains kept (``agents.search``), and the one that returns most is kept if it returns
         more than none; then, with ``xy_bound``, the same with the hand's travel bounded by the
-        training's error range on top of what was kept."""
+        box where the training's errors put the target (``agents.search.bound_radius``) on top
+        of what was kept."""
         c = self.cfg.calibration
         stage = self.cfg.curriculum.stages[-1]
         t0 = time.perf_counter()
@@ -589,19 +590,20 @@ class Trainer:
         helps = [(d, r) for d, r in sweep_runs if r.returns.mean() > kept_return]
         sweep_deg = max(helps, key=lambda dr: dr[1].returns.mean())[0] if helps else 0.0
         before_bound = max([kept_return] + [float(r.returns.mean()) for _, r in helps])
-        # Then the hand's travel bounded by the training's error range (agents.search.XYBound),
-        # on top of the gains and sweep kept; kept if it returns more than without.
+        # Then the hand's travel bounded by where the training's errors put the target
+        # (agents.search.XYBound), on top of the gains and sweep kept; kept if it returns more.
+        radius = bound_radius(self.cfg.env.xy_range, self.cfg.env.theta_range)
         bound_run = None
         if c.xy_bound:
             bound_run = self.calibration_attempts(
                 c.episodes,
                 gains=np.asarray(gains) if adopted else None,
                 yaw_sweep=math.radians(sweep_deg),
-                xy_bound=self.cfg.env.xy_range,
+                xy_bound=radius,
             )
         bound_return = None if bound_run is None else float(bound_run.returns.mean())
         bound_m = (
-            self.cfg.env.xy_range
+            radius
             if bound_return is not None and bound_return > before_bound
             else 0.0
         )
@@ -667,7 +669,7 @@ class Trainer:
                     else ""
                 )
                 + (
-                    f"; x, y bound at {1e3 * self.cfg.env.xy_range:g} mm ({bound_return:.2f}, "
+                    f"; x, y bound at {1e3 * radius:.2f} mm ({bound_return:.2f}, "
                     f"{before_bound:.2f} without): " + ("kept" if bound_m else "not kept")
                     if bound_return is not None
                     else ""
