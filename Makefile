@@ -6,6 +6,8 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 DEMO_OUT ?= runs/demo
+# pip (and maturin's install of the dependencies) takes the versions of the published results
+export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
 .PHONY: demo test setup build rust-test rust-lint py-test lint bench clean
 

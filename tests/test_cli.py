@@ -22,7 +22,12 @@ def test_info_prints_native_versions_and_threads(capsys):
     out = capsys.readouterr().out
     assert f"tactinsert_native {_native.__version__}" in out
     assert f"native threads    {_native.num_threads()}" in out
-    assert "mujoco" in out and "torch" in out
+    import mujoco
+    import torch
+
+    assert f"mujoco            {mujoco.__version__}\n" in out
+    assert f"torch             {torch.__version__} (cuda available:" in out
+    assert f"tactinsert        {__version__}\n" in out
 
 
 def test_console_entry_point_runs():

@@ -130,6 +130,12 @@ def test_reproduce_resumes_instead_of_restarting(tmp_path):
 
     assert body(straight.table_md) == body(out3.table_md)
     assert out3.table_md.count("Machine:") == 1
+    import torch
+
+    from tactinsert.versions import software_versions
+
+    assert f"torch {torch.__version__}," in out3.table_md  # the software it was produced with
+    assert software_versions()["torch"] == torch.__version__
     state = json.loads((tmp_path / "reproduce.json").read_text())
     assert set(state["trained"]) == {*paper.POLICIES, BOOTSTRAP}
     assert state["trained"]["rl_no_curriculum"]["resumed"] is True

@@ -390,9 +390,11 @@ def reproduce(
 
 
 def wall_line(state: State) -> str:
-    """The machine and the wall times of training and evaluation so far."""
+    """The machine, the wall times of training and evaluation so far, and the software."""
     import os
     import platform
+
+    from tactinsert.versions import software_line
 
     w = state.data.get("wall_s", {})
     wt, we = dict(w.get("train", {})), dict(w.get("evaluate", {}))
@@ -404,7 +406,7 @@ def wall_line(state: State) -> str:
     return (
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; "
         f"wall time: training {tr / 60:.1f} min, evaluation {ev / 60:.1f} min "
-        "(summed over every invocation, interrupted ones included)."
+        "(summed over every invocation, interrupted ones included). " + software_line()
     )
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import platform
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -12,19 +11,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import mujoco
-    import numpy
     import torch
 
-    from tactinsert import __version__, _native
+    from tactinsert import _native
+    from tactinsert.versions import software_versions
 
-    print(f"tactinsert        {__version__}")
+    versions = software_versions()
+    print(f"{'tactinsert':<17} {versions.pop('tactinsert')}")
     for crate, ver in _native.versions():
         print(f"{crate:<17} {ver}")
-    print(f"python            {platform.python_version()}")
-    print(f"numpy             {numpy.__version__}")
-    print(f"mujoco            {mujoco.__version__}")
-    print(f"torch             {torch.__version__} (cuda available: {torch.cuda.is_available()})")
+    for name, ver in versions.items():
+        cuda = f" (cuda available: {torch.cuda.is_available()})" if name == "torch" else ""
+        print(f"{name:<17} {ver}{cuda}")
     print(f"native threads    {_native.num_threads()}")
     print(f"torch threads     {torch.get_num_threads()}")
     return 0

@@ -602,11 +602,7 @@ class Trainer:
                 xy_bound=radius,
             )
         bound_return = None if bound_run is None else float(bound_run.returns.mean())
-        bound_m = (
-            radius
-            if bound_return is not None and bound_return > before_bound
-            else 0.0
-        )
+        bound_m = radius if bound_return is not None and bound_return > before_bound else 0.0
         self.calibration = {
             "env": stage.env,
             "objects": list(stage.objects),
