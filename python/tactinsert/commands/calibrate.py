@@ -17,8 +17,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "only if the same episodes, run with them, return more; then a yaw sweep over the "
         "attempts (offsets 0, +s, -s, +2s, -2s; s = 1.5, 2 or 2.5 degrees) is tried on top "
         "(tactinsert.agents.search) and kept if it returns more than none, and last a bound on "
-        "the hand's travel from the episode's start (the training's error range; a move past it "
-        "heads for the mirror image) is tried on top and kept if it returns more. Training does "
+        "the hand's travel from the episode's start (the box where the training's errors put "
+        "the target: their range turned by up to their yaw; a move past it heads for the mirror "
+        "image) is tried on top and kept if it returns more. Training does "
         "this at its end; this command redoes it with another method or number of episodes, or "
         "calibrates a run trained before calibration existed. The actor as trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
@@ -39,8 +40,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--xy-bound",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="try the bound of the hand's travel at the training's error range (default: the "
-        "config's, yes); --no-xy-bound: never",
+        help="try the bound of the hand's travel where the training's errors put the target "
+        "(default: the config's, yes); --no-xy-bound: never",
     )
     p.set_defaults(func=run)
 
