@@ -26,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run", type=Path, metavar="RUN", help="run folder of a finished RL run")
     p.add_argument("--method", choices=("regression", "critic"), default=None)
-    p.add_argument("--episodes", type=int, default=None, help="episodes (default: config's, 80)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes (default: config's, 240)")
     p.add_argument(
         "--yaw-sweep-deg",
         type=float,

@@ -99,7 +99,11 @@ class CalibrationConfig:
     turned by up to ``env.theta_range``: ``agents.search.bound_radius``) on top of what was
     kept, kept if it returns more (docs/results.md, sessions 9 and 10)."""
 
-    episodes: int = 80  # 0: no calibration, the policy is the actor as trained
+    # 0: no calibration, the policy is the actor as trained. Every choice is made on the same
+    # episodes, paired; at 80 they decided the sweep and the bound by chance (a retrained RL*
+    # refused a sweep that returned 2.58 -> 4.01 on 240, 4 of 5 runs refused a bound that helped
+    # them on the Table I trials: docs/results.md, sessions 9.4 and 10).
+    episodes: int = 240
     method: str = "regression"
     grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
     sweeps: int = 3  # coordinate-ascent passes over the outputs
