@@ -135,10 +135,11 @@ class XYBound:
     is, across the start, on that axis (at most ``radius`` out), as far as one action moves it
     (from the edge: back to the start): toward the side it has not looked at. A move that
     leaves the radius from the start or from the other side of it (a turned move can be longer
-    than the radius on one axis) is clipped at the radius instead. Without the bound, an actor whose x reads the wrong way (the flow
-    carries little of x per attempt: probe x R^2 0.22-0.50) walks the object out of the
-    episode's 12 mm bound; with a plain clip at ``radius`` it stays at the edge until its
-    attempts run out; the mirror inserts more than either (``docs/results.md``, session 9).
+    than the radius on one axis) is clipped at the radius instead. Without the bound, an actor
+    whose x reads the wrong way (the flow carries little of x per attempt: probe x R^2
+    0.22-0.50) walks the object out of the episode's 12 mm bound; with a plain clip at
+    ``radius`` it stays at the edge until its attempts run out; the mirror inserts more than
+    either (``docs/results.md``, session 9).
 
     The hand's pose is tracked from the actions themselves, in the start's frame (translations
     are in the gripper's frame, which turns with the yaw actions), so the bound needs nothing
