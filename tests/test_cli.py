@@ -36,3 +36,64 @@ def test_console_entry_point_runs():
     )
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == f"tactinsert {__version__}"
+
+
+def test_sigterm_is_handled_as_ctrl_c_and_the_handler_is_restored():
+    import os
+    import signal
+
+    import pytest
+
+    from tactinsert.cli import sigterm_as_ctrl_c
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt), sigterm_as_ctrl_c():  # default SIGINT: raises
+        os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) is before
+
+    seen: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        with sigterm_as_ctrl_c():  # a SIGINT handler in place (the trainer's stop flag) is called
+            os.kill(os.getpid(), signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert seen == [signal.SIGINT]
+
+
+def test_sigterm_of_a_running_command_exits_130_after_its_finally_blocks(tmp_path):
+    import signal
+    import textwrap
+    import time
+
+    marker = tmp_path / "finally_ran"
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        from tactinsert import cli
+
+        def slow(args):
+            try:
+                print("ready", flush=True)
+                time.sleep(60)
+            finally:
+                open({str(marker)!r}, "w").write("yes")
+
+        cli.build_parser = lambda: _P()
+        class _P:
+            def parse_args(self, argv):
+                import argparse
+                return argparse.Namespace(func=slow, command="slow")
+        sys.exit(cli.main([]))
+        """
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert marker.read_text() == "yes"

@@ -651,6 +651,27 @@ def test_ctrl_c_stops_after_the_episode_with_a_usable_checkpoint(tmp_path, monke
     assert ck["counters"]["finished"] and ck["counters"]["attempts_total"] >= 40
 
 
+def test_sigterm_to_the_cli_stops_a_training_like_ctrl_c(tmp_path, monkeypatch, capsys) -> None:
+    import tactinsert.training
+    from tactinsert import cli
+
+    monkeypatch.setattr(tactinsert.training, "get_config", lambda name: tiny("rl_ft", 80))
+    original = Trainer.run_episode
+
+    def terminated(self):
+        row = original(self)
+        if self.episode == 3:
+            os.kill(os.getpid(), signal.SIGTERM)  # a scheduler's stop, a CI timeout
+        return row
+
+    monkeypatch.setattr(Trainer, "run_episode", terminated)
+    out = tmp_path / "t"
+    assert cli.main(["train", "--config", "rl_ft", "--out", str(out), "--no-progress"]) == 130
+    assert "--resume" in capsys.readouterr().out  # says how to continue
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["counters"]["episode"] == 3 and not ck["counters"]["finished"]
+
+
 def test_cli_train_and_resume(tmp_path, monkeypatch) -> None:
     import tactinsert.training
     from tactinsert import cli

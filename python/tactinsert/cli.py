@@ -2,14 +2,22 @@
 
 Every subcommand module exposes ``add_parser(subparsers)`` that registers its parser and sets
 ``func`` to a callable taking the parsed arguments and returning an exit code.
+
+SIGTERM (``kill``, a scheduler's stop, a CI timeout) is handled as Ctrl-C: a training stops
+after its episode with a usable checkpoint, a reproduction records the wall time spent so far,
+and the exit code is 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
 
 from tactinsert import __version__
 
@@ -47,13 +55,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with sigterm_as_ctrl_c():
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, FileNotFoundError) as exc:
         print(f"tactinsert {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+@contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """Within the block, SIGTERM does what SIGINT does now: it calls the SIGINT handler in place
+    at the moment it arrives (the trainer's stop flag during a training, KeyboardInterrupt
+    otherwise), so that ``finally`` blocks run instead of the process dying mid-write."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        current = signal.getsignal(signal.SIGINT)
+        if current is signal.SIG_IGN:
+            return
+        if callable(current):
+            current(signal.SIGINT, frame)
+        else:  # SIG_DFL or a handler installed outside Python
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -53,4 +53,12 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     print(f"run folder: {run_dir}")
+    from tactinsert.reproduce import run_finished
+
+    if not run_finished(Path(run_dir)):  # stopped by Ctrl-C or SIGTERM, checkpoint saved
+        print(
+            f"stopped before the end of the budget; continue with: tactinsert train "
+            f"--config {args.config} --out {run_dir} --resume"
+        )
+        return 130
     return 0
