@@ -45,3 +45,36 @@ def test_written_file_has_the_usual_mode(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask
+
+
+def test_uninterrupted_holds_ctrl_c_until_every_file_is_written(tmp_path):
+    import os
+    import signal
+
+    a, b = tmp_path / "checkpoint", tmp_path / "policy"
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_io.uninterrupted():
+            atomic_io.write_text(a, "new")
+            os.kill(os.getpid(), signal.SIGINT)  # arrives between the two files
+            atomic_io.write_text(b, "new")  # still written
+    assert a.read_text() == b.read_text() == "new"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_uninterrupted_passes_held_signals_to_the_handlers_in_place(tmp_path):
+    import os
+    import signal
+
+    seen: list[int] = []
+    before = {
+        s: signal.signal(s, lambda n, f: seen.append(n)) for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        with atomic_io.uninterrupted():
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGINT)
+            assert seen == []  # held back
+        assert sorted(seen) == sorted([signal.SIGTERM, signal.SIGINT])
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)

@@ -1,7 +1,9 @@
 """Atomic writes: a file is either its old content or its complete new content, never half.
 
 Every result, config and checkpoint the package writes goes through these, so that an
-interrupted run (Ctrl-C, a crash, a full disk) never leaves a corrupt file behind.
+interrupted run (Ctrl-C, a crash, a full disk) never leaves a corrupt file behind. Files that
+must agree with each other (a checkpoint and its policy) are written inside ``uninterrupted()``,
+which holds Ctrl-C and SIGTERM back until the last of them is in place.
 """
 
 from __future__ import annotations
@@ -9,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -56,6 +60,32 @@ def write_with(path: str | os.PathLike[str], writer: Callable[[IO[bytes]], None]
     """Atomically write a file produced by ``writer(binary_file)``, e.g. ``torch.save``."""
     with atomic_open(path, "wb") as f:
         writer(f)
+
+
+@contextlib.contextmanager
+def uninterrupted() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back until the block ends, then act on them as they would have
+    acted (the handlers in place before the block are called, once per signal received).
+    Outside the main thread, where no handler can be installed, the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    names = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in names}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        for s in held:
+            h = previous[s]
+            if callable(h):
+                h(s, None)
+            elif h == signal.SIG_DFL:  # what the signal would have done: Ctrl-C raises,
+                if s == signal.SIGINT:  # SIGTERM ends the process
+                    raise KeyboardInterrupt
+                signal.raise_signal(s)
 
 
 def _umask() -> int:

@@ -12,8 +12,10 @@ of the deterministic policy in the last stage, then per-output gains measured on
 ``policy.pt`` is the calibrated actor; the checkpoint keeps the actor as trained and the gains
 (``calibration.json``), so that a resume with a larger budget trains on and calibrates again.
 
-Ctrl-C once: finish the current episode, write the checkpoint, stop. Twice: stop at once (the
-last periodic checkpoint is intact, since every write is atomic).
+Ctrl-C once (or SIGTERM to the ``tactinsert`` command): finish the current episode, write the
+checkpoint, stop. Twice: stop at once (the last periodic checkpoint is intact, since every write
+is atomic, and the checkpoint, ``policy.pt`` and ``calibration.json`` are written together,
+signals held back until the last of them is in place).
 """
 
 from __future__ import annotations
@@ -647,7 +649,6 @@ class Trainer:
             "curves": search.curves,  # ... and along each output's gain (critic_gains)
             "seconds": time.perf_counter() - t0,
         }
-        atomic_io.write_json(self.out / "calibration.json", self.calibration)
         if self.progress:
             v = self.calibration["validation"]
             g = ", ".join(f"{x:.2f}" for x in proposed)
@@ -794,8 +795,11 @@ class Trainer:
     def save(self) -> None:
         self._last_save = time.perf_counter()
         ck = self.checkpoint()
-        atomic_io.write_with(self.out / "checkpoint.pt", lambda f: torch.save(ck, f))
-        atomic_io.write_with(self.out / "policy.pt", lambda f: torch.save(ck["policy"], f))
+        with atomic_io.uninterrupted():  # the checkpoint, its policy and calibration agree
+            atomic_io.write_with(self.out / "checkpoint.pt", lambda f: torch.save(ck, f))
+            atomic_io.write_with(self.out / "policy.pt", lambda f: torch.save(ck["policy"], f))
+            if self.calibration is not None:
+                atomic_io.write_json(self.out / "calibration.json", self.calibration)
 
     def load(self, ck: dict[str, Any]) -> None:
         if ck.get("version") != CHECKPOINT_VERSION:
@@ -955,12 +959,13 @@ def recalibrate(
                 "(tactinsert train --resume finishes and calibrates it)"
             )
         trainer.calibrate()
-        trainer.save()
+        with atomic_io.uninterrupted():  # the run's files agree on the new calibration
+            trainer.save()
+            atomic_io.write_json(run / "config.json", cfg.to_dict())
+            atomic_io.write_json(run / "summary.json", summary(trainer))
     finally:
         trainer.close()
         torch.set_num_threads(threads_before)
-    atomic_io.write_json(run / "config.json", cfg.to_dict())
-    atomic_io.write_json(run / "summary.json", summary(trainer))
     return trainer.calibration or {}
 
 
