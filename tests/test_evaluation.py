@@ -581,3 +581,25 @@ def test_real_env_workers_give_the_serial_trials(tmp_path):
     par = ev.evaluate(pol, cfg, name=name, progress=False, workers=2, chunk=1)
     assert any(t.attempts > 1 for t in serial.trials)
     assert par.trials == serial.trials
+
+
+def test_make_env_truncates_at_the_protocols_max_attempts_and_refuses_its_own_kwargs():
+    pytest.importorskip("tactinsert.env")
+    from tactinsert.reward import RewardConfig
+
+    for n in (4, 20):
+        env = ev.make_env("ft", ev.EvalConfig(objects=("cuboid",), max_attempts=n))
+        try:
+            assert env.unwrapped.config.reward.max_attempts == n  # the env's truncation
+        finally:
+            env.close()
+    given = ev.EvalConfig(
+        objects=("cuboid",), max_attempts=7, env_kwargs={"reward": RewardConfig(success_bonus=2.0)}
+    )
+    env = ev.make_env("ft", given)
+    try:
+        assert env.unwrapped.config.reward == RewardConfig(success_bonus=2.0, max_attempts=7)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="set by the protocol"):
+        ev.EvalConfig(env_kwargs={"xy_range": 0.01})

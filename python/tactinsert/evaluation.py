@@ -64,6 +64,10 @@ SUMMARY_FIELDS: tuple[str, ...] = (
 
 
 # --------------------------------------------------------------------------- config and plan
+# The env's arguments that ``make_env`` takes from the protocol's own fields.
+PROTOCOL_ENV_KWARGS = frozenset({"env", "objects", "obs_mode", "xy_range", "theta_range", "seed"})
+
+
 @dataclass
 class EvalConfig:
     """The protocol's parameters; the defaults are the paper's."""
@@ -86,6 +90,12 @@ class EvalConfig:
             raise ValueError(f"trials: expected >= 1, got {self.trials}")
         if self.max_attempts < 1:
             raise ValueError(f"max_attempts: expected >= 1, got {self.max_attempts}")
+        own = sorted(set(self.env_kwargs) & PROTOCOL_ENV_KWARGS)
+        if own:
+            raise ValueError(
+                f"env_kwargs: {own} are set by the protocol (EvalConfig's env, objects, "
+                "xy_range, theta_range, seed, obs_mode); set those fields instead"
+            )
 
     def protocol(self) -> dict[str, Any]:
         """What determines the trials (and so the comparability of two evaluations)."""
@@ -446,11 +456,20 @@ EnvFactory = Callable[[str, EvalConfig], Any]
 
 
 def make_env(obs_mode: str, config: EvalConfig) -> Any:
-    """The real evaluation env: ``tactinsert/Insertion-v0`` in the protocol's env and ranges."""
+    """The real evaluation env: ``tactinsert/Insertion-v0`` in the protocol's env and ranges,
+    truncating after the protocol's ``max_attempts``."""
+    import dataclasses
+
     import gymnasium as gym
 
     import tactinsert.env  # noqa: F401  (registers tactinsert/Insertion-v0)
+    from tactinsert.reward import RewardConfig
 
+    reward = config.env_kwargs.get("reward") or RewardConfig()
+    kwargs = {
+        **config.env_kwargs,
+        "reward": dataclasses.replace(reward, max_attempts=config.max_attempts),
+    }
     return gym.make(
         "tactinsert/Insertion-v0",
         env=config.env,
@@ -460,7 +479,7 @@ def make_env(obs_mode: str, config: EvalConfig) -> Any:
         theta_range=config.theta_range,
         seed=config.seed,
         disable_env_checker=True,
-        **config.env_kwargs,
+        **kwargs,
     )
 
 

@@ -8,6 +8,13 @@ error leaves ``|x| <= 12 mm, |y| <= 12 mm, |theta| <= 15 deg``; it is truncated 
 The paper does not give the units of ``e``; here ``e`` is dimensionless: the Euclidean norm of
 ``(x / xy_unit, y / xy_unit, theta / theta_unit)``, with 1 mm and 1 degree as the units, so a
 5 mm error and a 5 degree error weigh the same.
+
+Two readings of the paper's text, kept as they are (the published reproduction was trained with
+them): ``P`` is also paid on the step whose move leaves the bounds, where the env makes no
+attempt (one more point of penalty on a failure that costs ``e`` growing past 12 anyway); and the
+15-attempt limit is a Gymnasium truncation, not a terminal state as in the paper's list, so the
+trainer bootstraps through it (the critic sees the error, not the attempt count, so the value of
+the state at the limit is the value of the same error earlier in an episode).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ class RewardConfig:
 
     xy_unit: float = 1e-3  # m: 1 mm of x or y error counts 1 in e
     theta_unit: float = math.radians(1.0)  # rad: 1 degree of theta error counts 1 in e
-    penalty: float = 1.0  # P, paid on every attempt
+    penalty: float = 1.0  # P, paid on every step (an attempt, or the move out of bounds)
     success_bonus: float = 10.0  # R_s, paid on success
     max_xy: float = 0.012  # m: |x| or |y| beyond this terminates (failure)
     max_theta: float = math.radians(15.0)  # rad: |theta| beyond this terminates (failure)
