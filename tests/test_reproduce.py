@@ -172,6 +172,28 @@ def test_a_gracefully_stopped_training_stops_the_reproduction_and_resumes(tmp_pa
     assert t2.calls == [("rl_ft", True, None)] and l2.loaded == ["rl_ft"]
 
 
+def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path):
+    """The CLI turns SIGTERM into Ctrl-C, so the interrupted step's time is counted."""
+    import os
+    import signal
+    import time
+
+    from tactinsert.cli import sigterm_as_ctrl_c
+
+    class Terminated(StubTrainer):
+        def __call__(self, config, out, **kw):
+            if config == "rl_ft":
+                time.sleep(0.05)
+                os.kill(os.getpid(), signal.SIGTERM)
+            return super().__call__(config, out, **kw)
+
+    cfg = small_cfg(tmp_path, policies=("sl", "rl_ft"), bootstrap=False)
+    with pytest.raises(KeyboardInterrupt), sigterm_as_ctrl_c():
+        run(cfg, Terminated(), CountingLoader())
+    state = json.loads((tmp_path / "reproduce.json").read_text())
+    assert state["wall_s"]["train"]["rl_ft"] >= 0.05 and "rl_ft" not in state["trained"]
+
+
 def test_retrained_checkpoint_is_evaluated_again(tmp_path):
     cfg = small_cfg(tmp_path, policies=("rl_star",), bootstrap=False)
     run(cfg, StubTrainer(), CountingLoader())
