@@ -315,6 +315,44 @@ def test_resume_is_bit_for_bit(tmp_path) -> None:
         assert a["calibration"][k] == b["calibration"][k], k
 
 
+def test_critic_env_gives_the_critic_the_environment_of_each_transition(tmp_path) -> None:
+    from tactinsert.scenes import ENVIRONMENTS
+
+    base = tiny("rl_star", budget=80)  # reaches the hole
+    cfg = dataclasses.replace(base, network=dataclasses.replace(base.network, critic_env=True))
+    run = train(cfg, tmp_path / "run", progress=False)
+    ck = load_checkpoint(run / "checkpoint.pt")
+    assert ck["agent"]["critic"]["q1.0.weight"].shape[1] == 3 + len(ENVIRONMENTS) + 3
+    rep = ck["replay"]
+    n = int(rep["size"])
+    states = rep["state"].numpy()
+    which = states[:, 3:]
+    assert np.all(which.sum(axis=1) == 1.0)  # exactly one environment per stored state
+    # A transition's state and next state are in the same environment, and the curriculum's
+    # environments all appear, in its order (the bootstrap's line wall first).
+    s, s2 = states[rep["obs_idx"].numpy()[:n]], states[rep["next_idx"].numpy()[:n]]
+    np.testing.assert_array_equal(s[:, 3:], s2[:, 3:])
+    seen = [ENVIRONMENTS[i] for i in which.argmax(axis=1)]
+    firsts = sorted(set(seen), key=seen.index)
+    assert firsts == list(ENVIRONMENTS)
+    # the error part is unchanged: the same as a run without the flag would store
+    trainer = Trainer(base, tmp_path / "plain", progress=False)
+    try:
+        info = {"error": (0.001, -0.002, 0.05), "env": "u_wall"}
+        plain = trainer.state_of(info)
+    finally:
+        trainer.close()
+    trainer = Trainer(cfg, tmp_path / "flagged", progress=False)
+    try:
+        flagged = trainer.state_of(info)
+    finally:
+        trainer.close()
+    np.testing.assert_array_equal(flagged[:3], plain)
+    np.testing.assert_array_equal(flagged[3:], [0, 0, 1, 0])
+    resumed = train(cfg, run, budget=90, resume=True, progress=False)  # a checkpoint resumes
+    assert load_checkpoint(resumed / "checkpoint.pt")["counters"]["attempts_total"] >= 90
+
+
 def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     from tactinsert.agents.sl import output_layer
 

@@ -51,6 +51,11 @@ class NetworkConfig:
     lstm_layers: int = 2
     mlp_hidden: tuple[int, ...] = (512, 256)  # paper: 512, 256
     critic_hidden: tuple[int, ...] = (256, 256)  # "a small MLP" of (error, action)
+    # The critic also sees which environment a transition is from (a one-hot of the four, after
+    # the error). Not in the paper, whose critic sees the error alone; with a curriculum its
+    # replay holds the walls' transitions beside the hole's, where the same error and action
+    # have other outcomes (docs/results.md, session 11).
+    critic_env: bool = False
 
 
 # The paper's F/T actor is "a smaller RNN + MLP"; these are our sizes for it.

@@ -53,6 +53,7 @@ from tactinsert.agents.sl import (
     scale_output_rows,
 )
 from tactinsert.agents.td3 import TD3
+from tactinsert.scenes import ENVIRONMENTS
 from tactinsert.training.config import StageConfig, TrainConfig, get_config
 from tactinsert.training.curriculum import Curriculum
 
@@ -205,14 +206,15 @@ class Trainer:
         self.obs_shape = tuple(self.env.observation_space.shape)
         self.spec = actor_spec_for(cfg, self.obs_shape)
         actor = build_actor(self.spec)
-        critic = TwinCritic(3, 3, cfg.network.critic_hidden)
+        self.state_dim = 3 + (len(ENVIRONMENTS) if cfg.network.critic_env else 0)
+        critic = TwinCritic(self.state_dim, 3, cfg.network.critic_hidden)
         self.agent = TD3(actor, critic, cfg.td3, self.device)
         capacity = (
             replay_capacity
             or cfg.run.replay_capacity
             or (cfg.budget + cfg.bootstrap.attempts * int(cfg.bootstrap.enabled) + 1)
         )
-        self.replay = ReplayBuffer(capacity, self.obs_shape, 3, 3, cfg.env.obs_mode)
+        self.replay = ReplayBuffer(capacity, self.obs_shape, self.state_dim, 3, cfg.env.obs_mode)
         self.episode = 0
         self.attempts_total = 0
         self.bootstrapped = False
@@ -230,8 +232,14 @@ class Trainer:
 
     # -- helpers -------------------------------------------------------------------------------
     def state_of(self, info: dict) -> np.ndarray:
-        """The critic's input: the true error in action units (so every axis is O(1))."""
-        return (np.asarray(info["error"], np.float64) / self.scale).astype(np.float32)
+        """The critic's input: the true error in action units (so every axis is O(1)), then,
+        with ``network.critic_env``, the one-hot of the environment the attempt was made in."""
+        error = (np.asarray(info["error"], np.float64) / self.scale).astype(np.float32)
+        if self.state_dim == 3:
+            return error
+        which = np.zeros(len(ENVIRONMENTS), np.float32)
+        which[ENVIRONMENTS.index(info["env"])] = 1.0
+        return np.concatenate([error, which])
 
     def _reset(self, phase: int, index: int, env_name: str, objects: tuple[str, ...]) -> tuple:
         obj = objects[int(self.rng.integers(len(objects)))]
@@ -527,7 +535,7 @@ class Trainer:
             successes.append(bool(info.get("success", False)))
         dim = len(self.scale)
         return Rollouts(
-            states=np.asarray(states, np.float32).reshape(-1, dim),
+            states=np.asarray(states, np.float32).reshape(-1, self.state_dim),
             actions=np.asarray(actions, np.float32).reshape(-1, dim),
             attempts=attempts,
             returns=np.asarray(returns),
@@ -553,8 +561,9 @@ class Trainer:
         states, actions = trained.states, trained.actions
         search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
         regression = [1.0] * len(self.scale)  # no attempt (every episode inserted at once)
-        if len(states):  # states are error / ACTION_SCALE
-            regression = fitted_gains(actions, self._targets(states * self.scale)).tolist()
+        if len(states):  # states are error / ACTION_SCALE (then the environment's one-hot)
+            errors = states[:, : len(self.scale)] * self.scale
+            regression = fitted_gains(actions, self._targets(errors)).tolist()
         proposed = regression if c.method == "regression" else search.gains
         ones = [1.0] * len(self.scale)
         check = trained
