@@ -52,13 +52,27 @@ def test_uninterrupted_holds_ctrl_c_until_every_file_is_written(tmp_path):
     import signal
 
     a, b = tmp_path / "checkpoint", tmp_path / "policy"
-    with pytest.raises(KeyboardInterrupt):
-        with atomic_io.uninterrupted():
-            atomic_io.write_text(a, "new")
-            os.kill(os.getpid(), signal.SIGINT)  # arrives between the two files
-            atomic_io.write_text(b, "new")  # still written
+    # Python's own Ctrl-C handler (a job started in the background inherits SIGINT ignored)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with atomic_io.uninterrupted():
+                atomic_io.write_text(a, "new")
+                os.kill(os.getpid(), signal.SIGINT)  # arrives between the two files
+                atomic_io.write_text(b, "new")  # still written
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert a.read_text() == b.read_text() == "new"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+    # An ignored Ctrl-C stays ignored
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with atomic_io.uninterrupted():
+            os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_uninterrupted_passes_held_signals_to_the_handlers_in_place(tmp_path):

@@ -47,9 +47,16 @@ def test_sigterm_is_handled_as_ctrl_c_and_the_handler_is_restored():
     from tactinsert.cli import sigterm_as_ctrl_c
 
     before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(KeyboardInterrupt), sigterm_as_ctrl_c():  # default SIGINT: raises
-        os.kill(os.getpid(), signal.SIGTERM)
-    assert signal.getsignal(signal.SIGTERM) is before
+    # Python's Ctrl-C handler raises; where Ctrl-C is ignored (a background job), SIGTERM
+    # still raises: it is never ignored.
+    for sigint in (signal.default_int_handler, signal.SIG_IGN):
+        previous = signal.signal(signal.SIGINT, sigint)
+        try:
+            with pytest.raises(KeyboardInterrupt), sigterm_as_ctrl_c():
+                os.kill(os.getpid(), signal.SIGTERM)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        assert signal.getsignal(signal.SIGTERM) is before
 
     seen: list[int] = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))

@@ -67,20 +67,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 @contextmanager
 def sigterm_as_ctrl_c() -> Iterator[None]:
-    """Within the block, SIGTERM does what SIGINT does now: it calls the SIGINT handler in place
-    at the moment it arrives (the trainer's stop flag during a training, KeyboardInterrupt
-    otherwise), so that ``finally`` blocks run instead of the process dying mid-write."""
+    """Within the block, SIGTERM does what Ctrl-C does: it calls the Python SIGINT handler in
+    place when it arrives (the trainer's stop flag during a training, else Python's, which
+    raises KeyboardInterrupt), so that ``finally`` blocks run instead of the process dying
+    mid-write. Where SIGINT is ignored (a job started in the background by a shell, ``nohup``)
+    or not Python's, SIGTERM still raises KeyboardInterrupt: it is never ignored."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: FrameType | None) -> None:
         current = signal.getsignal(signal.SIGINT)
-        if current is signal.SIG_IGN:
-            return
         if callable(current):
             current(signal.SIGINT, frame)
-        else:  # SIG_DFL or a handler installed outside Python
+        else:  # SIG_IGN, SIG_DFL, or a handler installed outside Python
             raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, handler)
