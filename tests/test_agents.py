@@ -206,6 +206,61 @@ def test_td3_critic_target_is_clipped_double_q() -> None:
     assert out["critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
+def _params_of(agent: TD3) -> list[torch.Tensor]:
+    nets = (agent.actor, agent.critic, agent.actor_target, agent.critic_target)
+    return [p.detach().clone() for net in nets for p in net.parameters()]
+
+
+def test_td3_noise_is_the_global_stream_drawn_by_the_agent_alone() -> None:
+    """The target-smoothing noise is what ``randn_like`` on torch's global generator gave (the
+    published runs' numbers), forked when the agent is built; later draws elsewhere in the
+    process (a policy built in another thread) leave the agent's updates as they were."""
+    cfg = {"policy_noise": 0.3, "noise_clip": 0.4}
+    agent = _mlp_td3(**cfg)
+    action = torch.zeros(64, 3)
+    start = torch.get_rng_state()
+    torch.randn(9)  # not the agent's generator
+    mine = agent._target_noise(action)
+    torch.set_rng_state(start)
+    plain = (torch.randn_like(action) * 0.3).clamp(-0.4, 0.4)
+    assert torch.equal(mine, plain) and mine.abs().max() == pytest.approx(0.4)
+
+    def trained(draws: bool) -> TD3:
+        agent = _mlp_td3()
+        for k in range(6):
+            agent.update(_batch(seed=k))
+            if draws:
+                torch.randn(101)  # another thread's draw between two updates
+        return agent
+
+    for p, q in zip(_params_of(trained(False)), _params_of(trained(True)), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_td3_state_dict_carries_the_noise_generator() -> None:
+    a = _mlp_td3()
+    for k in range(3):
+        a.update(_batch(seed=k))
+    b = _mlp_td3()
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    torch.randn(7)  # the global generator is not where either draws from now
+    for k in range(3, 6):
+        a.update(_batch(seed=k))
+        b.update(_batch(seed=k))
+    for p, q in zip(_params_of(a), _params_of(b), strict=True):
+        assert torch.equal(p, q)
+    # a checkpoint from before the agent's generator: forked again from the global generator,
+    # which such a checkpoint restores (the trainer does) to where its noise came from
+    old = copy.deepcopy(a.state_dict())
+    old.pop("noise_rng")
+    c = _mlp_td3()
+    c.load_state_dict(old)
+    state = torch.get_rng_state()
+    first = c._target_noise(torch.zeros(5, 3))
+    torch.set_rng_state(state)
+    assert torch.equal(first, (torch.randn(5, 3) * 0.2).clamp(-0.5, 0.5))
+
+
 def test_td3_delayed_actor_updates_and_polyak() -> None:
     agent = _mlp_td3(policy_delay=3, tau=0.1)
     actor0 = copy.deepcopy(agent.actor.state_dict())
@@ -417,7 +472,10 @@ def test_load_policy_from_file_and_folder(tmp_path) -> None:
     torch.save(policy_payload(actor, spec, algo="td3"), tmp_path / "policy.pt")
     obs = np.random.default_rng(0).standard_normal((12, 4, 24, 32)).astype(np.float32)
     for p in (tmp_path, tmp_path / "policy.pt"):
+        before = torch.get_rng_state()
         pol = load_policy(p)
+        # built without initialising: loading never advances torch's global generator
+        assert torch.equal(torch.get_rng_state(), before)
         assert isinstance(pol, ActorPolicy) and pol.meta["algo"] == "td3"
         np.testing.assert_allclose(pol.act(obs), actor(torch.as_tensor(obs)[None])[0].detach())
     torch.save({"x": 1}, tmp_path / "bad.pt")

@@ -315,6 +315,31 @@ def test_resume_is_bit_for_bit(tmp_path) -> None:
         assert a["calibration"][k] == b["calibration"][k], k
 
 
+def test_training_is_deaf_to_random_draws_elsewhere_in_the_process(tmp_path, monkeypatch) -> None:
+    """``tactinsert reproduce`` evaluates the previous policy in a thread beside the next
+    training; whatever else in the process draws from torch's global generator while a run
+    trains (here: every env step, and a policy loaded each step) must not change the run."""
+    cfg = tiny("rl_star", budget=40)
+    quiet = train(cfg, tmp_path / "quiet", progress=False)
+    step = FakeInsertionEnv.step
+
+    def noisy_step(self, action):
+        torch.randn(13)
+        load_policy(quiet)
+        return step(self, action)
+
+    monkeypatch.setattr(FakeInsertionEnv, "step", noisy_step)
+    noisy = train(cfg, tmp_path / "noisy", progress=False)
+    pa = _params(load_checkpoint(quiet / "checkpoint.pt"))
+    pb = _params(load_checkpoint(noisy / "checkpoint.pt"))
+    assert pa.keys() == pb.keys() and len(pa) > 20
+    for k in pa:
+        assert torch.equal(pa[k], pb[k]), k
+    keys = ("reward", "success", "critic_loss", "actor_loss")
+    ra, rb = read_metrics(quiet), read_metrics(noisy)
+    assert [[r[k] for k in keys] for r in ra] == [[r[k] for k in keys] for r in rb]
+
+
 def test_critic_env_gives_the_critic_the_environment_of_each_transition(tmp_path) -> None:
     from tactinsert.scenes import ENVIRONMENTS
 

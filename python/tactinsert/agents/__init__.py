@@ -88,6 +88,25 @@ def policy_payload(actor: nn.Module, spec: ActorSpec, **meta: Any) -> dict[str, 
     }
 
 
+def actor_from_state(
+    spec: ActorSpec, state: dict[str, torch.Tensor], device: str | torch.device = "cpu"
+) -> nn.Module:
+    """The actor of ``spec`` with the weights ``state``, built without drawing a random number.
+
+    The module is built on the meta device (no initialisation runs) and takes the loaded
+    tensors, so that loading a policy never advances torch's global generator: a training in
+    the same process (``tactinsert reproduce`` evaluates the last policy in a thread beside the
+    next training) draws the same numbers whenever a load happens.
+    """
+    with torch.device("meta"):
+        actor = build_actor(spec)
+    actor.load_state_dict(state, strict=True, assign=True)
+    left = [n for n, t in (*actor.named_parameters(), *actor.named_buffers()) if t.is_meta]
+    if left:
+        raise ValueError(f"actor state: no values for {left}")
+    return actor.to(device)
+
+
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorPolicy | SLPolicy:
     """Load a policy from a run folder (its ``policy.pt``, else ``checkpoint.pt``) or a file.
 
@@ -109,9 +128,7 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorPo
         data = data["policy"]
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
         raise ValueError(f"{p}: not a tactinsert policy or checkpoint")
-    spec = ActorSpec.from_dict(data["actor_spec"])
-    actor = build_actor(spec).to(device)
-    actor.load_state_dict(data["actor"])
+    actor = actor_from_state(ActorSpec.from_dict(data["actor_spec"]), data["actor"], device)
     meta = dict(data.get("meta") or {})
     if meta.get("algo") == "sl":
         scale = meta.get("action_scale")

@@ -56,6 +56,15 @@ class TD3:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
         self.updates = 0  # critic updates so far (the actor is updated every policy_delay)
+        # The target-smoothing noise comes from a generator of the agent's own, forked from
+        # torch's global one here, after the networks were initialised: the same numbers as
+        # drawing from the global generator in a process that draws nothing else (the trainer
+        # draws nothing else from it), and immune to anything else in the process that draws (a
+        # policy built in another thread, as the background evaluation of ``tactinsert
+        # reproduce`` did, advanced the global generator at a wall-clock moment and made the
+        # training beside it irreproducible). Kept in ``state_dict`` for exact resumes.
+        self._noise: torch.Generator | None = None
+        self._noise_generator()
 
     # -- acting --------------------------------------------------------------------------------
     @torch.no_grad()
@@ -65,6 +74,28 @@ class TD3:
         return self.actor(x).squeeze(0).cpu().numpy().astype(np.float32)
 
     # -- learning ------------------------------------------------------------------------------
+    def _noise_generator(self) -> torch.Generator:
+        if self._noise is None:
+            g = torch.Generator(device=self.device)
+            if self.device.type == "cuda":
+                g.set_state(torch.cuda.get_rng_state(self.device))
+            else:
+                g.set_state(torch.get_rng_state())
+            self._noise = g
+        return self._noise
+
+    def _target_noise(self, action: torch.Tensor) -> torch.Tensor:
+        """Clipped Gaussian target-policy smoothing noise of ``action``'s shape (drawn as
+        ``torch.randn_like`` draws, from the agent's generator)."""
+        cfg = self.cfg
+        eps = torch.randn(
+            action.shape,
+            generator=self._noise_generator(),
+            dtype=action.dtype,
+            device=action.device,
+        )
+        return (eps * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+
     def _obs(self, obs: np.ndarray) -> torch.Tensor:
         """An observation batch as float32 (float16 flow storage is widened here, only when the
         batch is used)."""
@@ -90,9 +121,7 @@ class TD3:
         next_state = torch.as_tensor(batch.next_state, **f)
         not_done = torch.as_tensor(batch.not_done, **f)
         with torch.no_grad():
-            noise = (torch.randn_like(action) * cfg.policy_noise).clamp(
-                -cfg.noise_clip, cfg.noise_clip
-            )
+            noise = self._target_noise(action)
             # The (cheap) target critic still sees the whole batch: a GEMM's rows do not depend
             # on each other at a fixed batch size, but may at another one. The terminal rows
             # get a placeholder action; not_done = 0 zeroes their (finite) bootstrap term.
@@ -138,9 +167,7 @@ class TD3:
         next_state = torch.as_tensor(batch.next_state, **f)
         not_done = torch.as_tensor(batch.not_done, **f)
         with torch.no_grad():
-            noise = (torch.randn_like(action) * cfg.policy_noise).clamp(
-                -cfg.noise_clip, cfg.noise_clip
-            )
+            noise = self._target_noise(action)
             next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
             tq1, tq2 = self.critic_target(next_state, next_action)
             target = reward + not_done * cfg.gamma * torch.min(tq1, tq2)
@@ -184,6 +211,7 @@ class TD3:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
             "updates": self.updates,
+            "noise_rng": None if self._noise is None else self._noise.get_state(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -194,3 +222,10 @@ class TD3:
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])
         self.updates = int(d["updates"])
+        state = d.get("noise_rng")  # absent in checkpoints from before the agent's generator,
+        # whose noise came from the global generator they also restore: forked from it again at
+        # the next draw (the trainer restores the global generator after the agent)
+        if state is None:
+            self._noise = None
+        else:
+            self._noise_generator().set_state(state)
