@@ -72,6 +72,10 @@ def test_scripted_failure_by_bounds() -> None:
     assert r2 == pytest.approx(11.0 - 17.0 - 1.0)
     assert info["attempts"] == 2  # no attempt beyond the bounds
     assert not obs.any()
+    with pytest.raises(RuntimeError, match="call reset"):  # the episode is over
+        env.step(np.zeros(3))
+    _, info = env.reset(seed=0, options={"error": (0.0, 0.0, 0.0)})
+    assert info["success"]
 
 
 def test_scripted_rotation_bound() -> None:
@@ -95,6 +99,14 @@ def test_scripted_truncation_after_15_attempts() -> None:
     assert rewards == pytest.approx([-1.0] * 14)
     assert flags[:-1] == [(False, False)] * 13 and flags[-1] == (False, True)
     assert info["attempts"] == 15
+    with pytest.raises(RuntimeError, match="episode has ended"):
+        env.step(np.zeros(3))
+
+
+def test_step_before_the_first_reset_says_so() -> None:
+    env = _hole()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(3))
 
 
 def test_success_at_reset_ends_the_episode() -> None:

@@ -328,6 +328,19 @@ def test_scripted_names_and_errors():
         ev.EvalConfig(trials=0)
 
 
+def test_a_seed_outside_32_bits_is_refused_not_folded():
+    """The seed is one 32-bit word of the trials' seed sequence: s and s + 2**32 would give the
+    same trials, so anything outside [0, 2**32) is an error, at the config and at sampling."""
+    top = ev.sample_trials("cuboid", 3, 2**32 - 1)
+    assert not np.allclose(top.errors, ev.sample_trials("cuboid", 3, 0).errors)
+    for bad in (-1, 2**32, 2**32 + 5, 1.5, True):
+        with pytest.raises(ValueError, match="seed"):
+            ev.EvalConfig(seed=bad)
+        with pytest.raises(ValueError, match="seed"):
+            ev.sample_trials("cuboid", 3, bad)
+    assert ev.EvalConfig(seed=np.int64(7)).seed == 7
+
+
 def test_random_policy_is_reseeded_per_trial():
     p = RandomPolicy()
     p.reset(seed=5)

@@ -8,7 +8,8 @@ One ``step`` is one insertion attempt. The episode:
   makes the FIRST attempt at that error, as the paper's robot does; its observation is returned.
   If that first attempt already inserts, ``info["success"]`` is True at reset and the episode is
   over: a ``step`` then returns the same observation with reward 0 and ``terminated=True``
-  without moving (``info["done_at_reset"]`` is True).
+  without moving (``info["done_at_reset"]`` is True). An episode that ended in a ``step``
+  (terminated or truncated) takes no more: ``step`` raises ``RuntimeError`` until ``reset``.
 - ``step(action)``: ``action`` in ``[-1, 1]^3`` is scaled by ``ACTION_SCALE`` to
   ``(dx m, dy m, dtheta rad)`` in the gripper frame; out-of-range values are clipped to the box,
   a NaN/inf or wrongly shaped action raises ``ValueError``. The gripper moves, and unless the new
@@ -271,6 +272,7 @@ class InsertionEnv(gym.Env):
         self.attempts = 0
         self._done = False
         self._done_at_reset = False
+        self._reset_done = False
         self._obs: np.ndarray = np.zeros(self.observation_space.shape, self.observation_space.dtype)
         self._info: dict[str, Any] = {}
         self.last_attempt: AttemptResult | None = None
@@ -318,6 +320,7 @@ class InsertionEnv(gym.Env):
         success = res.inserted
         self._done = success or res.unstable
         self._done_at_reset = self._done
+        self._reset_done = True
         self._info = self._make_info(res, success, failed=False)
         return self._obs.copy(), dict(self._info, error=self._info["error"].copy())
 
@@ -331,6 +334,15 @@ class InsertionEnv(gym.Env):
         if self._done_at_reset:
             info = dict(self._info, error=self.error.copy())
             return self._obs.copy(), 0.0, True, False, info
+        if not self._reset_done:
+            raise RuntimeError(
+                "step: call reset() first (the episode's first attempt is made there)"
+            )
+        if self._done:
+            raise RuntimeError(
+                "step: the episode has ended (a step returned terminated or truncated); "
+                "call reset() to start the next one"
+            )
         a = np.clip(a, -1.0, 1.0)
         prev = self.error.copy()
         new = apply_action(prev, a * ACTION_SCALE, self.robot.hand_from_object_planar())

@@ -90,6 +90,7 @@ class EvalConfig:
             raise ValueError(f"trials: expected >= 1, got {self.trials}")
         if self.max_attempts < 1:
             raise ValueError(f"max_attempts: expected >= 1, got {self.max_attempts}")
+        check_seed(self.seed)
         own = sorted(set(self.env_kwargs) & PROTOCOL_ENV_KWARGS)
         if own:
             raise ValueError(
@@ -102,6 +103,19 @@ class EvalConfig:
         d = asdict(self)
         d["objects"] = list(self.objects)
         return d
+
+
+SEED_LIMIT = 2**32  # the trials' seed enters a SeedSequence as one 32-bit word
+
+
+def check_seed(seed: int) -> int:
+    """``seed`` if it is an integer in [0, 2**32), else ValueError (two seeds must never give
+    the same trials)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: expected an integer, got {seed!r}")
+    if not 0 <= int(seed) < SEED_LIMIT:
+        raise ValueError(f"seed: expected 0 <= seed < 2**32, got {seed}")
+    return int(seed)
 
 
 def _name_key(name: str) -> int:
@@ -131,13 +145,14 @@ def sample_trials(
     Each trial has its own seed sequence, so the first k trials are the same whatever ``trials``
     is, and any single trial can be recomputed alone.
     """
+    seed = check_seed(seed)
     key = _name_key(object_name)
     errors = np.empty((trials, 3), dtype=np.float64)
     env_seeds = np.empty(trials, dtype=np.int64)
     policy_seeds = np.empty(trials, dtype=np.int64)
     half = np.array([xy_range, xy_range, theta_range], dtype=np.float64)
     for i in range(trials):
-        ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, key, i])
+        ss = np.random.SeedSequence([seed, key, i])
         rng = np.random.default_rng(ss)
         errors[i] = rng.uniform(-1.0, 1.0, size=3) * half
         s = ss.generate_state(2, dtype=np.uint32)

@@ -176,18 +176,6 @@ def _default_train(config: str, out: Path, **kwargs: Any) -> Path:
     return Path(train(config, out, **kwargs))
 
 
-def run_finished(run: Path) -> bool:
-    """Whether the trainer says the run in ``run`` finished (its summary.json), not stopped by
-    Ctrl-C. Without a summary (another trainer) a normal return counts as finished."""
-    s = run / "summary.json"
-    if not s.is_file():
-        return True
-    try:
-        return bool(json.loads(s.read_text()).get("finished", True))
-    except (OSError, json.JSONDecodeError):
-        return False
-
-
 BOOTSTRAP_SNAPSHOTS: tuple[str, ...] = ("bootstrap_policy.pt", "policy_bootstrap.pt")
 
 
@@ -245,6 +233,8 @@ def reproduce(
             )
         finally:  # interrupted invocations count too
             state.add_wall("train", name, time.perf_counter() - t0)
+        from tactinsert.training import run_finished
+
         if not run_finished(run):  # the trainer took a Ctrl-C, saved and returned early
             raise KeyboardInterrupt(f"training of {name} stopped before its end")
         state.mark_trained(

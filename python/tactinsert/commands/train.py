@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     print(f"run folder: {run_dir}")
-    from tactinsert.reproduce import run_finished
+    from tactinsert.training import run_finished
 
     if not run_finished(Path(run_dir)):  # stopped by Ctrl-C or SIGTERM, checkpoint saved
         print(

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 from tactinsert.training.config import TrainConfig, config_names, get_config
-from tactinsert.training.trainer import read_config, read_metrics, recalibrate, train
+from tactinsert.training.trainer import (
+    read_config,
+    read_metrics,
+    recalibrate,
+    run_finished,
+    train,
+)
 
 __all__ = [
     "TrainConfig",
@@ -12,5 +18,6 @@ __all__ = [
     "read_config",
     "read_metrics",
     "recalibrate",
+    "run_finished",
     "train",
 ]

@@ -1000,6 +1000,18 @@ def summary(trainer: Trainer) -> dict[str, Any]:
     }
 
 
+def run_finished(run: Path) -> bool:
+    """Whether the trainer says the run in ``run`` finished (its summary.json), not stopped by
+    Ctrl-C. Without a summary (another trainer) a normal return counts as finished."""
+    s = run / "summary.json"
+    if not s.is_file():
+        return True
+    try:
+        return bool(json.loads(s.read_text()).get("finished", True))
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
 def read_metrics(run: str | Path) -> list[dict[str, str]]:
     with open(Path(run) / "metrics.csv", newline="") as f:
         return list(csv.DictReader(f))
