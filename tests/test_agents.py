@@ -259,6 +259,14 @@ def test_td3_state_dict_carries_the_noise_generator() -> None:
     first = c._target_noise(torch.zeros(5, 3))
     torch.set_rng_state(state)
     assert torch.equal(first, (torch.randn(5, 3) * 0.2).clamp(-0.5, 0.5))
+    # another device's generator state (a GPU run's Philox state on a CPU agent): forked
+    # likewise instead of failing the resume
+    old["noise_rng"] = torch.zeros(16, dtype=torch.uint8)
+    c.load_state_dict(old)
+    state = torch.get_rng_state()
+    first = c._target_noise(torch.zeros(5, 3))
+    torch.set_rng_state(state)
+    assert torch.equal(first, (torch.randn(5, 3) * 0.2).clamp(-0.5, 0.5))
 
 
 def test_td3_delayed_actor_updates_and_polyak() -> None:

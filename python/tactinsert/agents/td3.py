@@ -222,10 +222,15 @@ class TD3:
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])
         self.updates = int(d["updates"])
-        state = d.get("noise_rng")  # absent in checkpoints from before the agent's generator,
-        # whose noise came from the global generator they also restore: forked from it again at
-        # the next draw (the trainer restores the global generator after the agent)
-        if state is None:
-            self._noise = None
-        else:
-            self._noise_generator().set_state(state)
+        # The noise generator's state is absent in checkpoints from before the agent had one:
+        # their noise came from the global generator, which they also restore, so it is forked
+        # from that again at the next draw (the trainer restores the global one after the
+        # agent). A state of another device's generator (a CPU run resumed on a GPU) cannot be
+        # continued: forked likewise, and the resume is not exact (it never was across devices).
+        state = d.get("noise_rng")
+        self._noise = None
+        if state is not None:
+            try:
+                self._noise_generator().set_state(state)
+            except RuntimeError:
+                self._noise = None
