@@ -142,7 +142,7 @@ def test_replay_flow_storage_is_float16_and_memory_is_as_stated() -> None:
     np.testing.assert_allclose(b.obs[3], truth[3][0], atol=2e-3, rtol=1e-3)
     # 10 transitions over 2 episodes: 12 slots.
     per_obs = 12 * 4 * 24 * 32 * 2 + 12
-    assert buf.nbytes() == 12 * per_obs + 10 * (8 + 8 + 12 + 4 + 1)
+    assert buf.nbytes() == 12 * per_obs + 10 * (8 + 8 + 12 + 4 + 1 + 1)
     # 3000 transitions in 500 episodes (6 attempts each), per mode (the figures in the docs).
     flow = ReplayBuffer.nbytes_for(3000, 500, shape, "flow")
     rgb = ReplayBuffer.nbytes_for(3000, 500, (12, 6, 48, 64), "rgb")

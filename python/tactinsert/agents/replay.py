@@ -36,6 +36,9 @@ class Batch:
     next_obs: np.ndarray
     next_state: np.ndarray
     not_done: np.ndarray
+    # Per row, the bit mask of the mirror symmetries its environment has
+    # (``tactinsert.agents.symmetry``); None where the buffer does not record them.
+    symmetries: np.ndarray | None = None
 
 
 class ReplayBuffer:
@@ -68,6 +71,7 @@ class ReplayBuffer:
         self.action = np.zeros((self.capacity, action_dim), np.float32)
         self.reward = np.zeros(self.capacity, np.float32)
         self.done = np.zeros(self.capacity, np.bool_)
+        self.symmetries = np.zeros(self.capacity, np.uint8)  # 0: none recorded
         self.size = 0
         self.ptr = 0  # next transition row
         self.slot_ptr = 0  # next observation slot
@@ -105,8 +109,11 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         next_state: np.ndarray,
         terminated: bool,
+        symmetries: int = 0,
     ) -> None:
-        """Store one transition from the current observation; ``next_obs`` becomes the current."""
+        """Store one transition from the current observation; ``next_obs`` becomes the current.
+        ``symmetries``: the bit mask of the mirror symmetries of the environment it was made in
+        (``symmetry.mask_of``), for augmentation; 0 records none."""
         if self.current_slot < 0:
             raise RuntimeError("add() before start_episode()")
         nxt = self._put(next_obs, next_state)
@@ -116,6 +123,7 @@ class ReplayBuffer:
         self.action[r] = action
         self.reward[r] = reward
         self.done[r] = terminated
+        self.symmetries[r] = symmetries
         self.ptr = (r + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         self.current_slot = nxt
@@ -136,6 +144,7 @@ class ReplayBuffer:
             next_obs=self.obs[n],
             next_state=self.state[n],
             not_done=(~self.done[rows]).astype(np.float32),
+            symmetries=self.symmetries[rows],
         )
 
     def __len__(self) -> int:
@@ -149,7 +158,7 @@ class ReplayBuffer:
     def nbytes(self) -> int:
         """Bytes of stored data (slots in use and transition rows)."""
         per_slot = self.obs[0].nbytes + self.state[0].nbytes
-        per_row = 8 + 8 + self.action[0].nbytes + 4 + 1
+        per_row = 8 + 8 + self.action[0].nbytes + 4 + 1 + 1
         return self.slots_used() * per_slot + self.size * per_row
 
     @staticmethod
@@ -162,7 +171,7 @@ class ReplayBuffer:
     ) -> int:
         """Bytes needed for ``transitions`` stored over ``episodes`` episodes (k + 1 slots each)."""
         per_obs = int(np.prod(obs_shape)) * STORAGE_DTYPES[obs_dtype].itemsize + 4 * state_dim
-        per_row = 8 + 8 + 4 * 3 + 4 + 1
+        per_row = 8 + 8 + 4 * 3 + 4 + 1 + 1
         return (transitions + episodes) * per_obs + transitions * per_row
 
     def state_dict(self) -> dict:
@@ -191,6 +200,7 @@ class ReplayBuffer:
             "action": t(self.action[: self.size]),
             "reward": t(self.reward[: self.size]),
             "done": t(self.done[: self.size]),
+            "symmetries": t(self.symmetries[: self.size]),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -209,6 +219,8 @@ class ReplayBuffer:
         self.state[:used] = np.asarray(d["state"])
         for name in ("obs_idx", "next_idx", "action", "reward", "done"):
             getattr(self, name)[:size] = np.asarray(d[name])
+        # Checkpoints from before the masks were recorded: none (no augmentation of their rows).
+        self.symmetries[:size] = np.asarray(d["symmetries"]) if "symmetries" in d else 0
         self.size, self.ptr = size, int(d["ptr"])
         self.slot_ptr, self.current_slot = int(d["slot_ptr"]), int(d["current_slot"])
         self._fresh_start = bool(d["fresh_start"])

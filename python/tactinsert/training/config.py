@@ -282,6 +282,9 @@ class TrainConfig:
     algo: str = "td3"  # "td3" | "sl"
     seed: int = 0  # seeds torch, the trainer's numpy RNG and (per episode) the env
     budget: int = 3000  # total RL attempts (paper: about 3000); bootstrap attempts not counted
+    # TD3 learns from every sampled transition under a mirror symmetry of its environment drawn
+    # per row (``tactinsert.agents.symmetry``; flow only). Not in the paper; off in its configs.
+    augment_symmetry: bool = False
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     td3: TD3Config = field(default_factory=TD3Config)

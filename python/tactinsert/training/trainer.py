@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from tactinsert import atomic_io
-from tactinsert.agents import policy_payload
+from tactinsert.agents import policy_payload, symmetry
 from tactinsert.agents.calibration import critic_gains, mean_q
 from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
@@ -215,6 +215,13 @@ class Trainer:
             or (cfg.budget + cfg.bootstrap.attempts * int(cfg.bootstrap.enabled) + 1)
         )
         self.replay = ReplayBuffer(capacity, self.obs_shape, self.state_dim, 3, cfg.env.obs_mode)
+        if cfg.augment_symmetry:
+            if cfg.env.obs_mode != "flow":
+                raise ValueError(
+                    f"augment_symmetry: only flow observations are mirror-symmetric, this run "
+                    f"observes {cfg.env.obs_mode!r}"
+                )
+            symmetry.check_flow_shape(self.obs_shape)
         self.episode = 0
         self.attempts_total = 0
         self.bootstrapped = False
@@ -240,6 +247,11 @@ class Trainer:
         which = np.zeros(len(ENVIRONMENTS), np.float32)
         which[ENVIRONMENTS.index(info["env"])] = 1.0
         return np.concatenate([error, which])
+
+    def symmetries_of(self, env_name: str) -> int:
+        """The symmetry mask a transition of ``env_name`` is stored with (0 without
+        ``augment_symmetry``)."""
+        return symmetry.mask_of(env_name) if self.cfg.augment_symmetry else 0
 
     def _reset(self, phase: int, index: int, env_name: str, objects: tuple[str, ...]) -> tuple:
         obj = objects[int(self.rng.integers(len(objects)))]
@@ -339,10 +351,11 @@ class Trainer:
         heldout = self.collect_random(b.env, b.heldout_attempts, _SEED_HELDOUT)
         t_collect = time.perf_counter() - t0
         if b.add_to_replay:
+            mask = self.symmetries_of(b.env)
             for obs0, state0, trans in train.episodes:
                 self.replay.start_episode(obs0, state0)
                 for a, r, o, s, d in trans:
-                    self.replay.add(a, r, o, s, d)
+                    self.replay.add(a, r, o, s, d, mask)
         self.bootstrap_result = self.fit_actor(train, heldout, b.regression)
         self.bootstrap_result["env_attempts"] = train.attempts + heldout.attempts
         self.bootstrap_result["seconds_collect"] = t_collect
@@ -392,11 +405,20 @@ class Trainer:
             success = bool(info.get("success", False))
             if info.get("unstable", False):
                 break  # a physics blow-up is not a transition worth learning from
-            self.replay.add(a, float(r), np.asarray(obs), self.state_of(info), bool(term))
+            self.replay.add(
+                a,
+                float(r),
+                np.asarray(obs),
+                self.state_of(info),
+                bool(term),
+                self.symmetries_of(stage.env),
+            )
             t, c = time.perf_counter(), time.process_time()
             if len(self.replay) >= cfg.exploration.learning_starts:
                 for _ in range(cfg.exploration.updates_per_attempt):
                     batch = self.replay.sample(cfg.td3.batch_size, self.rng)
+                    if cfg.augment_symmetry:
+                        batch = symmetry.augment(batch, self.rng)
                     out = self.agent.update(batch, update_actor=not frozen)
                     closs.append(out["critic_loss"])
                     if "actor_loss" in out:

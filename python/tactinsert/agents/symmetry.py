@@ -1,0 +1,123 @@
+"""The mirror symmetries of the insertion cell, acting on flow observations, errors and actions.
+
+The gripper, its two GelSlims and every training object are symmetric under a reflection across
+the hand's x-z plane and across its y-z plane (the pads face each other along y), and so is the
+hole: a reflected error gives the reflected observation. The line and U walls keep only the
+reflection that maps the wall onto itself (y -> -y), the corner wall none that the gripper shares.
+With the error in the hand's frame (x, y, theta) and the action (dx, dy, dtheta) likewise:
+
+=============  ==========================  ==================================================
+element        error and action            flow (12, 4, H, W): sensor s at channels 2s, 2s + 1
+=============  ==========================  ==================================================
+``mirror_x``   (-x, y, -theta)             columns reversed, horizontal flow negated
+``mirror_y``   (x, -y, -theta)             the two sensors swapped, columns reversed,
+                                           horizontal flow negated (each pad's image x is the
+                                           other's mirrored)
+``turn_180``   (-x, -y, theta)             the two sensors swapped (mirror_x after mirror_y)
+=============  ==========================  ==================================================
+
+Measured in the simulator, not assumed (``tests/test_symmetry.py``): a reflected error's flow is
+the reflected flow to 1-2 % of the flow's mean magnitude, where the flow of the error itself
+differs by 10-60 %. The reward, termination and success depend on the error's size only, so a
+transition reflected as a whole (observations, true errors, action) is a transition the cell
+could have produced. ``augment`` applies one element, drawn per row among those valid for its
+environment (identity included), to a sampled batch: the replay holds each attempt once and the
+learner sees all its mirror images (``TrainConfig.augment_symmetry``; our addition, not the
+paper's). The RGB frames are not symmetric (the LEDs light the gel from one side), so only flow.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from tactinsert.agents.replay import Batch
+
+ELEMENTS: tuple[str, ...] = ("mirror_x", "mirror_y", "turn_180")
+# The elements each environment is symmetric under (the identity is always one).
+ENV_SYMMETRIES: dict[str, tuple[str, ...]] = {
+    "line_wall": ("mirror_y",),
+    "corner_wall": (),
+    "u_wall": ("mirror_y",),
+    "hole": ELEMENTS,
+}
+# Sign of each (x, y, theta) component under each element.
+_SIGNS = {
+    "mirror_x": np.array([-1.0, 1.0, -1.0], np.float32),
+    "mirror_y": np.array([1.0, -1.0, -1.0], np.float32),
+    "turn_180": np.array([-1.0, -1.0, 1.0], np.float32),
+}
+FLOW_CHANNELS = 4  # (dx, dy) of sensor 0, then of sensor 1
+
+
+def mask_of(env_name: str) -> int:
+    """The bit mask (bit i: ``ELEMENTS[i]``) of the elements ``env_name`` is symmetric under."""
+    if env_name not in ENV_SYMMETRIES:
+        raise ValueError(f"symmetry: unknown environment {env_name!r}")
+    return sum(1 << ELEMENTS.index(e) for e in ENV_SYMMETRIES[env_name])
+
+
+def elements_of(mask: int) -> tuple[str, ...]:
+    return tuple(e for i, e in enumerate(ELEMENTS) if mask & (1 << i))
+
+
+def check_flow_shape(obs_shape: tuple[int, ...]) -> None:
+    """ValueError unless ``obs_shape`` is a flow observation (T, 4, H, W)."""
+    if len(obs_shape) != 4 or obs_shape[1] != FLOW_CHANNELS:
+        raise ValueError(
+            "symmetry: acts on flow observations (frames, 4, rows, columns), got shape "
+            f"{tuple(obs_shape)}"
+        )
+
+
+def transform_obs(obs: np.ndarray, element: str) -> np.ndarray:
+    """``element`` applied to flow observations (..., 4, H, W); a new array of the same dtype."""
+    if obs.ndim < 3 or obs.shape[-3] != FLOW_CHANNELS:
+        raise ValueError(f"symmetry: expected flow (..., 4, H, W), got shape {obs.shape}")
+    if element == "turn_180":
+        return np.ascontiguousarray(obs[..., [2, 3, 0, 1], :, :])
+    if element not in ("mirror_x", "mirror_y"):
+        raise ValueError(f"symmetry: element must be one of {ELEMENTS}, got {element!r}")
+    order = [0, 1, 2, 3] if element == "mirror_x" else [2, 3, 0, 1]
+    out = np.ascontiguousarray(obs[..., order, :, ::-1])
+    out[..., 0, :, :] *= -1
+    out[..., 2, :, :] *= -1
+    return out
+
+
+def transform_vec(v: np.ndarray, element: str) -> np.ndarray:
+    """``element`` applied to errors or actions (..., n >= 3): the first three components are
+    (x, y, theta); the rest (the critic's environment one-hot) are kept."""
+    out = np.array(v, copy=True)
+    out[..., :3] *= _SIGNS[element].astype(out.dtype)
+    return out
+
+
+def augment(batch: Batch, rng: np.random.Generator) -> Batch:
+    """Each row of ``batch`` under one element drawn uniformly from the identity and those of its
+    ``symmetries`` mask, the same for its observation, next observation, errors and action. Rows
+    whose mask is 0 stay as they are; ``rng`` draws one number per row."""
+    masks = batch.symmetries
+    if masks is None:
+        raise ValueError("symmetry: the batch carries no symmetry masks")
+    u = rng.random(len(masks))
+    pick = np.zeros(len(masks), np.int64)  # 0: identity, i + 1: ELEMENTS[i]
+    for r, m in enumerate(masks):
+        choices = [0] + [i + 1 for i in range(len(ELEMENTS)) if int(m) & (1 << i)]
+        pick[r] = choices[min(int(u[r] * len(choices)), len(choices) - 1)]
+    if not pick.any():
+        return batch
+    fields = {
+        k: np.array(getattr(batch, k), copy=True)
+        for k in ("obs", "next_obs", "state", "next_state", "action")
+    }
+    for i, element in enumerate(ELEMENTS):
+        rows = np.flatnonzero(pick == i + 1)
+        if len(rows) == 0:
+            continue
+        for k in ("obs", "next_obs"):
+            fields[k][rows] = transform_obs(fields[k][rows], element)
+        for k in ("state", "next_state", "action"):
+            fields[k][rows] = transform_vec(fields[k][rows], element)
+    return dataclasses.replace(batch, **fields)
