@@ -33,7 +33,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None, help="the run's config name (default CONFIG_variant)")
     p.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=JSON",
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=JSON",
         help="a field of TrainConfig, dotted, and its value as JSON (repeatable)",
     )
     args = p.parse_args()

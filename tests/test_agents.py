@@ -192,7 +192,7 @@ def _batch(n: int = 32, seed: int = 0):
 def test_td3_critic_target_is_clipped_double_q() -> None:
     agent = _mlp_td3(policy_noise=0.0, gamma=0.9)
     b = _batch()
-    t = {k: torch.as_tensor(v) for k, v in vars(b).items()}
+    t = {k: torch.as_tensor(v) for k, v in vars(b).items() if v is not None}
     with torch.no_grad():
         na = agent.actor_target(t["next_obs"]).clamp(-1, 1)
         tq1, tq2 = agent.critic_target(t["next_state"], na)

@@ -217,12 +217,16 @@ def _shear_bounce_mm(env: InsertionEnv, seed: int) -> float:
 
 
 def test_blocked_cuboid_does_not_bounce_on_the_hole_corner() -> None:
-    """Seed 368 (cuboid, grasp varied): its corner lands on the hole's rounded corner. At a
-    1/240 s step the object bounced there (all contacts lost and regained between frames) and
-    the gel shear went up and down by millimetres; at the default step it ramps to the friction
-    limit and stays, but for a stick-slip ripple of 0.1-0.2 mm."""
+    """Seeds 360-379 (cuboid, grasp varied): at a 1/240 s step the blocked object bounces on the
+    hole's edge (contacts lost and regained between steps) and the gel shear goes up and down,
+    by more than 1 mm in 3 of the 20 (in 12 with the pyramidal cone of sessions 1-12); at the
+    default step it ramps to the friction limit and stays, but for a stick-slip ripple (one
+    attempt of 1.1 mm, the rest under 0.5 mm; a quarter of the coarse step's summed excursion)."""
     coarse = dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 240.0)
     bouncing = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft", physics=coarse)
-    assert _shear_bounce_mm(bouncing, 368) > 3.0
     env = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft")
-    assert _shear_bounce_mm(env, 368) < 1.0
+    seeds = range(360, 380)
+    rough = np.array([_shear_bounce_mm(bouncing, s) for s in seeds])
+    fine = np.array([_shear_bounce_mm(env, s) for s in seeds])
+    assert (rough > 1.0).sum() >= 2 and rough.sum() > 6.0, rough
+    assert fine.max() < 1.5 and fine.sum() < rough.sum() / 3, fine

@@ -155,16 +155,19 @@ def test_mirror_in_grasp_rotation_flips(robots: dict[str, MujocoRobot], env: str
             assert abs(a[4]) > math.radians(0.2)  # tilt between the pads (about hand x)
             assert a[4] == pytest.approx(-b[4], rel=0.05, abs=1e-4)
             continue
-        # blocked at 4, 5 and 6 mm: the rotation's size and sign depend on where the bottom
-        # lands on the plate's edge (0.07 to 2 degrees); the mirror flips it every time
+        # blocked at 4, 5.5 and 6 mm: the rotation's size depends on where the bottom lands on
+        # the plate's edge (0.3 to 0.7 degrees); the mirror flips it every time. (At exactly
+        # y = 0 a round bottom on the round rim balances on a ridge: at -5 mm the cylinder slides
+        # off it sideways, Fy 0.9 N, and at +5 mm it does not, an unstable equilibrium that
+        # rounding decides; the errors here stay clear of it.)
         turned = 0.0
-        for ex in (0.004, 0.005, 0.006):
+        for ex in (0.004, 0.0055, 0.006):
             plus = _attempt(robots[env], obj, (ex, 0.0, 0.0)).deflection[-1]
             minus = _attempt(robots[env], obj, (-ex, 0.0, 0.0)).deflection[-1]
             assert plus[5] == pytest.approx(-minus[5], rel=0.1, abs=1e-4), (obj, ex)
             assert plus[1] == pytest.approx(-minus[1], rel=0.1, abs=1e-5), (obj, ex)
             turned = max(turned, abs(plus[5]))
-        assert turned > math.radians(0.1), obj
+        assert turned > math.radians(0.25), obj
 
 
 def test_blocked_descent_slips_at_the_grip_friction(robots: dict[str, MujocoRobot]) -> None:

@@ -378,6 +378,32 @@ def test_critic_env_gives_the_critic_the_environment_of_each_transition(tmp_path
     assert load_checkpoint(resumed / "checkpoint.pt")["counters"]["attempts_total"] >= 90
 
 
+def test_symmetry_augmentation_stores_masks_and_augments_only_when_asked(tmp_path) -> None:
+    from tactinsert.agents import symmetry
+
+    plain = load_checkpoint(
+        train(tiny("rl_star", budget=80), tmp_path / "p", progress=False) / "checkpoint.pt"
+    )
+    assert int(plain["replay"]["symmetries"].sum()) == 0
+    cfg = tiny("rl_star", budget=80, augment_symmetry=True)
+    ck = load_checkpoint(train(cfg, tmp_path / "a", progress=False) / "checkpoint.pt")
+    rep = ck["replay"]
+    n = int(rep["size"])
+    masks = rep["symmetries"].numpy()[:n]
+    # the bootstrap's line wall first, then the curriculum's environments in order: line (y
+    # mirror), corner (none), U (y mirror), hole (all three)
+    values = list(dict.fromkeys(masks.tolist()))
+    assert values[0] == symmetry.mask_of("line_wall") and masks[-1] == symmetry.mask_of("hole")
+    assert set(values) == {2, 0, 7}
+    # the augmented run learned from other batches than the plain one
+    assert not torch.equal(
+        ck["agent"]["actor"]["head.0.weight"], plain["agent"]["actor"]["head.0.weight"]
+    )
+    with pytest.raises(ValueError, match="only flow observations"):
+        cfg_rgb = tiny("rl_rgb", augment_symmetry=True)
+        Trainer(cfg_rgb, tmp_path / "rgb", progress=False)
+
+
 def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     from tactinsert.agents.sl import output_layer
 

@@ -97,6 +97,11 @@ class GraspPhysics:
     object_mass: float = 0.1  # kg
     grip_friction: float = 0.35  # pad/object friction coefficient (slip threshold)
     env_friction: float = 0.3  # object/fixture friction coefficient
+    # MuJoCo's friction cone. "elliptic" is Coulomb's; "pyramidal" (sessions 1-12) approximates it
+    # by four edges along each contact's tangent frame: friction up to sqrt(2) stronger in some
+    # directions than in others, and, on the round objects' rim contacts, a simulator that a
+    # mirror image of the error does not mirror (docs/results.md, session 13).
+    cone: str = "elliptic"
 
 
 @dataclass(frozen=True)
@@ -211,6 +216,8 @@ def mjcf(spec: SceneSpec) -> str:
 
     _check_env(spec.env)
     ph = spec.physics
+    if ph.cone not in ("elliptic", "pyramidal"):
+        raise ValueError(f"physics.cone: expected 'elliptic' or 'pyramidal', got {ph.cone!r}")
     obj = objects.get_object(spec.object)
     verts, faces = objects.mesh(spec.object, segments=MESH_SEGMENTS)
     gap = side_gap(spec.env) if spec.env == "hole" else 0.0
@@ -255,7 +262,7 @@ def mjcf(spec: SceneSpec) -> str:
     )
     return f"""<mujoco model="tactinsert_{spec.env}_{spec.object}">
   <compiler angle="radian"/>
-  <option timestep="{ph.timestep:.10g}" integrator="implicitfast" cone="pyramidal">
+  <option timestep="{ph.timestep:.10g}" integrator="implicitfast" cone="{ph.cone}">
     <flag multiccd="enable"/>
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>

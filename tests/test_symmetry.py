@@ -1,0 +1,190 @@
+"""The cell's mirror symmetries: their algebra, their truth in the simulator, the augmentation of
+TD3's batches and the replay's record of which symmetries each transition has."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from tactinsert.agents import symmetry
+from tactinsert.agents.replay import Batch, ReplayBuffer
+from tactinsert.agents.symmetry import ELEMENTS, transform_obs, transform_vec
+from tactinsert.robot import GraspVariation
+
+NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
+
+
+def _flow(n: int = 5, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).standard_normal((n, 12, 4, 6, 8)).astype(np.float32)
+
+
+def test_each_element_is_an_involution_and_the_two_mirrors_make_the_turn() -> None:
+    obs = _flow()
+    vec = np.random.default_rng(1).standard_normal((5, 7)).astype(np.float32)
+    for e in ELEMENTS:
+        assert not np.array_equal(transform_obs(obs, e), obs)
+        np.testing.assert_array_equal(transform_obs(transform_obs(obs, e), e), obs)
+        np.testing.assert_array_equal(transform_vec(transform_vec(vec, e), e), vec)
+        np.testing.assert_array_equal(transform_vec(vec, e)[:, 3:], vec[:, 3:])  # the one-hot
+    both = transform_obs(transform_obs(obs, "mirror_y"), "mirror_x")
+    np.testing.assert_array_equal(both, transform_obs(obs, "turn_180"))
+    np.testing.assert_array_equal(
+        transform_vec(transform_vec(vec, "mirror_y"), "mirror_x"), transform_vec(vec, "turn_180")
+    )
+    # the inputs are untouched and the dtype kept (float16 replay storage)
+    half = obs.astype(np.float16)
+    assert transform_obs(half, "mirror_x").dtype == np.float16
+    # by hand: sensor 0's horizontal flow at column 0 goes to column W-1, negated
+    m = transform_obs(obs, "mirror_x")
+    assert m[0, 0, 0, 0, -1] == -obs[0, 0, 0, 0, 0] and m[0, 0, 1, 0, -1] == obs[0, 0, 1, 0, 0]
+    t = transform_obs(obs, "turn_180")
+    np.testing.assert_array_equal(t[:, :, 0:2], obs[:, :, 2:4])
+    np.testing.assert_array_equal(transform_vec(np.array([1.0, 2.0, 3.0]), "mirror_y"), [1, -2, -3])
+
+
+def test_masks_and_shape_checks() -> None:
+    assert symmetry.mask_of("hole") == 0b111 and symmetry.mask_of("corner_wall") == 0
+    assert symmetry.elements_of(symmetry.mask_of("u_wall")) == ("mirror_y",)
+    with pytest.raises(ValueError, match="unknown environment"):
+        symmetry.mask_of("table")
+    with pytest.raises(ValueError, match="flow observations"):
+        symmetry.check_flow_shape((12, 6, 48, 64))
+    with pytest.raises(ValueError, match="expected flow"):
+        transform_obs(np.zeros((32, 5)), "mirror_x")
+    with pytest.raises(ValueError, match="element must be"):
+        transform_obs(_flow(), "mirror_z")
+
+
+@pytest.fixture(scope="module")
+def flow_env():
+    pytest.importorskip("tactinsert.sensor_model")
+    from tactinsert.env import InsertionEnv
+
+    return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False)
+
+
+def _mirrored_error(err: tuple[float, float, float], element: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in transform_vec(np.asarray(err, np.float64), element))
+
+
+@pytest.mark.parametrize(
+    "env_name,obj,err",
+    [
+        ("hole", "cylinder", (0.0035, -0.0025, math.radians(4.0))),
+        ("hole", "hexagon", (-0.0030, 0.0040, math.radians(-6.0))),
+        ("hole", "ellipse", (0.0045, 0.0020, math.radians(2.0))),
+        ("hole", "cuboid", (-0.0020, -0.0035, math.radians(-3.0))),
+        ("line_wall", "cylinder", (0.0040, -0.0020, math.radians(-2.0))),
+        ("u_wall", "cuboid", (-0.0035, 0.0030, math.radians(3.0))),
+    ],
+)
+def test_a_mirrored_error_gives_the_mirrored_flow(flow_env, env_name, obj, err) -> None:
+    """The truth the augmentation rests on, in the simulator: for every element of the
+    environment's group the flow of the mirrored error is the mirrored flow, much closer to it
+    than the flow of the error itself is (measured: 1-5 % of that difference)."""
+    opts = {"env": env_name, "object": obj}
+    obs, info = flow_env.reset(seed=0, options={**opts, "error": err})
+    obs = obs.astype(np.float64)
+    assert info["blocked_truth"]
+    elements = symmetry.elements_of(symmetry.mask_of(env_name))
+    assert elements
+    for e in elements:
+        seen, minfo = flow_env.reset(seed=0, options={**opts, "error": _mirrored_error(err, e)})
+        assert minfo["blocked_truth"] == info["blocked_truth"], e
+        predicted = transform_obs(obs, e)
+        off = np.abs(seen - predicted).mean()
+        unlike = np.abs(seen - obs).mean()
+        assert off < 0.03 * np.abs(obs).mean(), (e, off, np.abs(obs).mean())
+        if unlike > 0.1 * np.abs(obs).mean():  # the line wall's y mirror changes little
+            assert off < 0.15 * unlike, (e, off, unlike)
+
+
+def test_the_corner_wall_has_no_mirror_the_gripper_shares(flow_env) -> None:
+    """Why the corner records none: its y-mirror blocks where the original inserts."""
+    opts = {"env": "corner_wall", "object": "cylinder"}
+    err = (0.0001, 0.0045, math.radians(-7.1))
+    _, info = flow_env.reset(seed=0, options={**opts, "error": err})
+    _, minfo = flow_env.reset(seed=0, options={**opts, "error": _mirrored_error(err, "mirror_y")})
+    assert info["blocked_truth"] != minfo["blocked_truth"]
+
+
+def _batch(masks: list[int], seed: int = 0) -> Batch:
+    r = np.random.default_rng(seed)
+    n = len(masks)
+    f = np.float32
+    return Batch(
+        obs=r.standard_normal((n, 12, 4, 6, 8)).astype(np.float16),
+        state=r.standard_normal((n, 7)).astype(f),
+        action=r.uniform(-1, 1, (n, 3)).astype(f),
+        reward=r.standard_normal(n).astype(f),
+        next_obs=r.standard_normal((n, 12, 4, 6, 8)).astype(np.float16),
+        next_state=r.standard_normal((n, 7)).astype(f),
+        not_done=np.ones(n, f),
+        symmetries=np.asarray(masks, np.uint8),
+    )
+
+
+def _element_of(before: Batch, after: Batch, row: int) -> str:
+    """Which element maps row ``row`` of ``before`` onto ``after`` (every field alike)."""
+    found = []
+    for e in ("identity", *ELEMENTS):
+
+        def g(x, kind, e=e):
+            if e == "identity":
+                return x
+            return transform_obs(x, e) if kind == "obs" else transform_vec(x, e)
+
+        if all(
+            np.array_equal(g(getattr(before, k)[row], kind), getattr(after, k)[row])
+            for k, kind in (
+                ("obs", "obs"),
+                ("next_obs", "obs"),
+                ("state", "vec"),
+                ("next_state", "vec"),
+                ("action", "vec"),
+            )
+        ):
+            found.append(e)
+    assert len(found) == 1, (row, found)
+    return found[0]
+
+
+def test_augment_draws_one_element_per_row_among_its_environments() -> None:
+    hole, line, none = (symmetry.mask_of(e) for e in ("hole", "line_wall", "corner_wall"))
+    masks = [hole] * 400 + [line] * 200 + [none] * 50
+    before = _batch(masks)
+    after = symmetry.augment(before, np.random.default_rng(3))
+    np.testing.assert_array_equal(after.reward, before.reward)
+    np.testing.assert_array_equal(after.not_done, before.not_done)
+    picked = [_element_of(before, after, r) for r in range(len(masks))]
+    hole_counts = {e: picked[:400].count(e) for e in ("identity", *ELEMENTS)}
+    assert all(70 <= c <= 130 for c in hole_counts.values()), hole_counts  # 100 each expected
+    assert set(picked[400:600]) == {"identity", "mirror_y"}
+    assert 70 <= picked[400:600].count("mirror_y") <= 130
+    assert set(picked[600:]) == {"identity"}
+    # deterministic in its generator; a batch without masks is refused
+    again = symmetry.augment(before, np.random.default_rng(3))
+    np.testing.assert_array_equal(again.obs, after.obs)
+    with pytest.raises(ValueError, match="no symmetry masks"):
+        symmetry.augment(dataclasses.replace(before, symmetries=None), np.random.default_rng(0))
+
+
+def test_replay_records_the_masks_and_loads_checkpoints_without_them() -> None:
+    buf = ReplayBuffer(8, (12, 4, 6, 8), 3, 3, "flow")
+    obs = _flow(4)
+    buf.start_episode(obs[0], np.zeros(3, np.float32))
+    for i, m in enumerate((7, 2, 0)):
+        buf.add(np.zeros(3, np.float32), 0.0, obs[i + 1], np.zeros(3, np.float32), False, m)
+    np.testing.assert_array_equal(buf.gather(np.arange(3)).symmetries, [7, 2, 0])
+    state = buf.state_dict()
+    other = ReplayBuffer(8, (12, 4, 6, 8), 3, 3, "flow")
+    other.load_state_dict(state)
+    np.testing.assert_array_equal(other.symmetries[:3], [7, 2, 0])
+    del state["symmetries"]  # a checkpoint from before the masks
+    old = ReplayBuffer(8, (12, 4, 6, 8), 3, 3, "flow")
+    old.symmetries[:] = 5
+    old.load_state_dict(state)
+    np.testing.assert_array_equal(old.symmetries[:3], 0)
