@@ -1,8 +1,10 @@
 """The tracker against the simulator's true marker motion where a blocked cuboid's gel springs
-back by most of a marker spacing between two frames (hole env, 1.5 mm gap per side; seeds
-376 and 397 step 19-24 px; without the jump recovery the grid of seed 397's pads is lost, off
-by one spacing and more). Seed 318 (a 23 px step) still loses it (see the xfail). In 120 seeds
-7 attempts step more than 18 px on a pad and 3 of them lose the grid on one pad."""
+back by most of a marker spacing between two frames (hole env, 1.5 mm gap per side). With the
+elliptic friction cone (session 13), in seeds 300-419, 4 attempts step more than 18 px on a pad:
+seed 405 (24 and 20 px) and pad 1 of seed 397 (35 px; without the jump recovery off by 6 px)
+are followed; pad 0 of seed 397 (24 px) is recovered only in part (mean error 1.8 px, 5.4
+without the recovery), and pad 1 of seeds 390 (20 px) and 320 (38 px) lose the grid (10 and
+6 px): the xfails. (With the pyramidal cone of sessions 1-12: 7 of 120, 3 lost.)"""
 
 from __future__ import annotations
 
@@ -59,33 +61,44 @@ def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None
 
 
 @pytest.mark.parametrize(
-    "seed",
+    "seed,pad",
     [
-        376,
-        397,
+        (405, 0),
+        (405, 1),
+        (397, 1),
         pytest.param(
-            318,
+            397,
+            0,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="pad 1 steps 23 px (0.7 spacing) in one frame: the least-motion lattice "
-                "choice is off by a spacing (mean error 11 px); 3 of 120 blocked or inserted "
-                "cuboid attempts in the hole lose the grid on one pad like this",
+                reason="a 24 px step (0.7 spacing) in one frame: the recovery brings the mean "
+                "error from 5.4 to 1.8 px, not under 1",
+            ),
+        ),
+        pytest.param(
+            390,
+            1,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="a 20 px step: the least-motion lattice choice is off by a spacing (mean "
+                "error 10 px); 3 of the 4 attempts of 120 with such a step lose a pad's grid",
             ),
         ),
     ],
 )
-def test_tracked_displacement_follows_the_springing_gel(env: InsertionEnv, seed: int) -> None:
-    pads = _tracked_vs_truth(env, seed)
-    for p, (err, tracked, in_view, step) in enumerate(pads):
-        assert step > 18.0, (seed, p, step)  # the case: a jump of most of a spacing
-        frac = tracked[in_view].mean()
-        mean = err[tracked].mean()
-        print(f"seed {seed} pad {p}: in-view tracked {frac:.3f}, mean error {mean:.3f} px")
-        assert frac > 0.95, (seed, p, frac)
-        assert mean < 1.0, (seed, p, mean)
+def test_tracked_displacement_follows_the_springing_gel(
+    env: InsertionEnv, seed: int, pad: int
+) -> None:
+    err, tracked, in_view, step = _tracked_vs_truth(env, seed)[pad]
+    assert step > 18.0, (seed, pad, step)  # the case: a jump of most of a spacing
+    frac = tracked[in_view].mean()
+    mean = err[tracked].mean()
+    print(f"seed {seed} pad {pad}: in-view tracked {frac:.3f}, mean error {mean:.3f} px")
+    assert frac > 0.95, (seed, pad, frac)
+    assert mean < 1.0, (seed, pad, mean)
 
 
 def test_without_recovery_the_cuboid_loses_the_grid(env: InsertionEnv) -> None:
     """The same attempt with the recovery off: the case above is the recovery's doing."""
-    pads = _tracked_vs_truth(env, 397, TrackerConfig(recover_jumps=False))
-    assert max(err[tracked].mean() for err, tracked, _, _ in pads) > 5.0
+    err, tracked, _, _ = _tracked_vs_truth(env, 397, TrackerConfig(recover_jumps=False))[1]
+    assert err[tracked].mean() > 5.0
