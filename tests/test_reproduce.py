@@ -209,6 +209,21 @@ def test_other_settings_in_the_same_folder_are_refused(tmp_path):
         run(small_cfg(tmp_path, policies=("sl",), trials=7), StubTrainer(), CountingLoader())
 
 
+def test_a_folder_of_other_physics_is_refused(tmp_path, monkeypatch):
+    """A reproduction made with the pyramidal friction cone (sessions 1-12) is not resumed on
+    the elliptic one: its trainings and evaluations would give a table of two simulators."""
+    import dataclasses
+
+    from tactinsert import scenes
+
+    pyramidal = dataclasses.replace(scenes.GraspPhysics(), cone="pyramidal")
+    monkeypatch.setattr(scenes, "GraspPhysics", lambda: pyramidal)
+    run(small_cfg(tmp_path, policies=("sl",)), StubTrainer(), CountingLoader())
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="other settings"):
+        run(small_cfg(tmp_path, policies=("sl",)), StubTrainer(), CountingLoader())
+
+
 def test_rows_can_be_added_to_a_finished_reproduction(tmp_path):
     run(small_cfg(tmp_path, policies=("sl",), bootstrap=False), StubTrainer(), CountingLoader())
     t, loader = StubTrainer(), CountingLoader()

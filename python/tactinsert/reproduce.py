@@ -102,10 +102,15 @@ class ReproduceConfig:
         """What must agree for a folder to be resumed: what determines each trained run and each
         evaluation. Which rows are produced (policies, scripted, bootstrap) may change between
         invocations, so a reproduction can be grown row by row into the same folder."""
+        from tactinsert.scenes import GraspPhysics
+
         d = asdict(self)
         for k in ("out", "progress", "policies", "scripted", "bootstrap", "workers", "overlap"):
             d.pop(k)
         d["objects"] = list(self.objects)
+        # The simulator's defaults decide every number: a folder made with other physics (the
+        # pyramidal friction cone before session 13) is not resumed into a mixed table.
+        d["physics"] = asdict(GraspPhysics())
         return d
 
 
@@ -384,6 +389,7 @@ def wall_line(state: State) -> str:
     import os
     import platform
 
+    from tactinsert.scenes import GraspPhysics
     from tactinsert.versions import software_line
 
     w = state.data.get("wall_s", {})
@@ -396,7 +402,10 @@ def wall_line(state: State) -> str:
     return (
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; "
         f"wall time: training {tr / 60:.1f} min, evaluation {ev / 60:.1f} min "
-        "(summed over every invocation, interrupted ones included). " + software_line()
+        "(summed over every invocation, interrupted ones included). "
+        + software_line()
+        + f" Physics: MuJoCo, {GraspPhysics().cone} friction cone, step "
+        f"1/{1 / GraspPhysics().timestep:.0f} s."
     )
 
 

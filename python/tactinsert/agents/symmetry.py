@@ -16,9 +16,12 @@ element        error and action            flow (12, 4, H, W): sensor s at chann
 ``turn_180``   (-x, -y, theta)             the two sensors swapped (mirror_x after mirror_y)
 =============  ==========================  ==================================================
 
-Measured in the simulator, not assumed (``tests/test_symmetry.py``): a reflected error's flow is
-the reflected flow to 1-2 % of the flow's mean magnitude, where the flow of the error itself
-differs by 10-60 %. The reward, termination and success depend on the error's size only, so a
+Measured in the simulator, not assumed (``tests/test_symmetry.py``; docs/results.md, session 13):
+over random blocked hole attempts the flow of the transformed error differs from the transformed
+flow by a median 1-10 % of what it differs from the untransformed flow (the turn 1 %, the
+mirrors 1-2 % on the cuboid and hexagon, 4-10 % on the cylinder and ellipse, whose round bottom
+can roll either way off the rim). With MuJoCo's pyramidal friction cone, used before session 13,
+the mirrors failed on the round objects (median 15 %, a third of the attempts above 30 %). The reward, termination and success depend on the error's size only, so a
 transition reflected as a whole (observations, true errors, action) is a transition the cell
 could have produced. ``augment`` applies one element, drawn per row among those valid for its
 environment (identity included), to a sampled batch: the replay holds each attempt once and the
