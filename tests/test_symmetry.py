@@ -45,17 +45,39 @@ def test_each_element_is_an_involution_and_the_two_mirrors_make_the_turn() -> No
     np.testing.assert_array_equal(transform_vec(np.array([1.0, 2.0, 3.0]), "mirror_y"), [1, -2, -3])
 
 
+def test_ft_elements_negate_the_forces_and_torques_a_mirror_turns() -> None:
+    ft = np.random.default_rng(2).standard_normal((3, 32, 5)).astype(np.float32)
+    for e in ELEMENTS:
+        np.testing.assert_array_equal(transform_obs(transform_obs(ft, e, "ft"), e, "ft"), ft)
+    both = transform_obs(transform_obs(ft, "mirror_y", "ft"), "mirror_x", "ft")
+    np.testing.assert_array_equal(both, transform_obs(ft, "turn_180", "ft"))
+    # the x mirror: Fx and Ty change sign (a torque about y turns the other way), Fz never
+    m = transform_obs(ft, "mirror_x", "ft")
+    np.testing.assert_array_equal(m[..., [0, 4]], -ft[..., [0, 4]])
+    np.testing.assert_array_equal(m[..., [1, 2, 3]], ft[..., [1, 2, 3]])
+    with pytest.raises(ValueError, match="expected F/T"):
+        transform_obs(ft[..., :4], "mirror_x", "ft")
+
+
 def test_masks_and_shape_checks() -> None:
     assert symmetry.mask_of("hole") == 0b111 and symmetry.mask_of("corner_wall") == 0
     assert symmetry.elements_of(symmetry.mask_of("u_wall")) == ("mirror_y",)
     with pytest.raises(ValueError, match="unknown environment"):
         symmetry.mask_of("table")
-    with pytest.raises(ValueError, match="flow observations"):
-        symmetry.check_flow_shape((12, 6, 48, 64))
+    symmetry.check_obs_shape((12, 4, 24, 32), "flow")
+    symmetry.check_obs_shape((32, 5), "ft")
+    with pytest.raises(ValueError, match="lighting is not mirror-symmetric"):
+        symmetry.check_obs_shape((12, 6, 48, 64), "rgb")
+    with pytest.raises(ValueError, match="a flow observation is"):
+        symmetry.check_obs_shape((12, 6, 48, 64), "flow")
+    with pytest.raises(ValueError, match="an? ft observation is|a ft observation is"):
+        symmetry.check_obs_shape((32, 6), "ft")
     with pytest.raises(ValueError, match="expected flow"):
         transform_obs(np.zeros((32, 5)), "mirror_x")
     with pytest.raises(ValueError, match="element must be"):
         transform_obs(_flow(), "mirror_z")
+    with pytest.raises(ValueError, match="kind must be"):
+        transform_obs(_flow(), "mirror_x", "rgb")
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +122,21 @@ def test_a_mirrored_error_gives_the_mirrored_flow(flow_env, env_name, obj, err) 
         assert off < 0.03 * np.abs(obs).mean(), (e, off, np.abs(obs).mean())
         if unlike > 0.1 * np.abs(obs).mean():  # the line wall's y mirror changes little
             assert off < 0.15 * unlike, (e, off, unlike)
+
+
+@pytest.mark.parametrize("obj", ["cylinder", "cuboid"])
+def test_a_mirrored_error_gives_the_mirrored_wrench(obj) -> None:
+    """The F/T observation under the same elements (the wrist sensor in the hand frame)."""
+    from tactinsert.env import InsertionEnv
+
+    env = InsertionEnv(env="hole", obs_mode="ft", grasp=NO_NOISE, decide_by="truth")
+    err = (0.0035, -0.0025, math.radians(4.0))
+    ft, info = env.reset(seed=0, options={"object": obj, "error": err})
+    assert info["blocked_truth"]
+    for e in ELEMENTS:
+        seen, _ = env.reset(seed=0, options={"object": obj, "error": _mirrored_error(err, e)})
+        off = np.abs(seen - transform_obs(ft, e, "ft")).mean()
+        assert off < 0.15 * np.abs(seen - ft).mean() and off < 0.03 * np.abs(ft).mean(), (e, off)
 
 
 def test_the_corner_wall_has_no_mirror_the_gripper_shares(flow_env) -> None:

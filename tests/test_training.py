@@ -399,7 +399,7 @@ def test_symmetry_augmentation_stores_masks_and_augments_only_when_asked(tmp_pat
     assert not torch.equal(
         ck["agent"]["actor"]["head.0.weight"], plain["agent"]["actor"]["head.0.weight"]
     )
-    with pytest.raises(ValueError, match="only flow observations"):
+    with pytest.raises(ValueError, match="lighting is not mirror-symmetric"):
         cfg_rgb = tiny("rl_rgb", augment_symmetry=True)
         Trainer(cfg_rgb, tmp_path / "rgb", progress=False)
 

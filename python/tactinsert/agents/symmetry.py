@@ -6,15 +6,18 @@ hole: a reflected error gives the reflected observation. The line and U walls ke
 reflection that maps the wall onto itself (y -> -y), the corner wall none that the gripper shares.
 With the error in the hand's frame (x, y, theta) and the action (dx, dy, dtheta) likewise:
 
-=============  ==========================  ==================================================
-element        error and action            flow (12, 4, H, W): sensor s at channels 2s, 2s + 1
-=============  ==========================  ==================================================
-``mirror_x``   (-x, y, -theta)             columns reversed, horizontal flow negated
-``mirror_y``   (x, -y, -theta)             the two sensors swapped, columns reversed,
-                                           horizontal flow negated (each pad's image x is the
-                                           other's mirrored)
-``turn_180``   (-x, -y, theta)             the two sensors swapped (mirror_x after mirror_y)
-=============  ==========================  ==================================================
+=============  ================  ==================================================  =======================
+element        error, action     flow (12, 4, H, W): sensor s at channels 2s, 2s + 1  F/T (32, Fx Fy Fz Tx Ty)
+=============  ================  ==================================================  =======================
+``mirror_x``   (-x, y, -theta)   columns reversed, horizontal flow negated           (-Fx, Fy, Fz, Tx, -Ty)
+``mirror_y``   (x, -y, -theta)   the two sensors swapped, columns reversed,          (Fx, -Fy, Fz, -Tx, Ty)
+                                 horizontal flow negated (each pad's image x is
+                                 the other's mirrored)
+``turn_180``   (-x, -y, theta)   the two sensors swapped (mirror_x after mirror_y)   (-Fx, -Fy, Fz, -Tx, -Ty)
+=============  ================  ==================================================  =======================
+
+(a force is a vector and a torque a pseudovector: a reflection negates the torque's components
+in the mirror's plane, a turn those across its axis).
 
 Measured in the simulator, not assumed (``tests/test_symmetry.py``; docs/results.md, session 13):
 over random blocked hole attempts the flow of the transformed error differs from the transformed
@@ -26,7 +29,8 @@ transition reflected as a whole (observations, true errors, action) is a transit
 could have produced. ``augment`` applies one element, drawn per row among those valid for its
 environment (identity included), to a sampled batch: the replay holds each attempt once and the
 learner sees all its mirror images (``TrainConfig.augment_symmetry``; our addition, not the
-paper's). The RGB frames are not symmetric (the LEDs light the gel from one side), so only flow.
+paper's). The RGB frames are not symmetric (the LEDs light the gel from one side): flow and
+F/T only.
 """
 
 from __future__ import annotations
@@ -52,6 +56,13 @@ _SIGNS = {
     "turn_180": np.array([-1.0, -1.0, 1.0], np.float32),
 }
 FLOW_CHANNELS = 4  # (dx, dy) of sensor 0, then of sensor 1
+FT_CHANNELS = 5  # Fx, Fy, Fz, Tx, Ty in the hand frame
+_FT_SIGNS = {
+    "mirror_x": np.array([-1.0, 1.0, 1.0, 1.0, -1.0], np.float32),
+    "mirror_y": np.array([1.0, -1.0, 1.0, -1.0, 1.0], np.float32),
+    "turn_180": np.array([-1.0, -1.0, 1.0, -1.0, -1.0], np.float32),
+}
+OBS_KINDS = ("flow", "ft")
 
 
 def mask_of(env_name: str) -> int:
@@ -65,23 +76,40 @@ def elements_of(mask: int) -> tuple[str, ...]:
     return tuple(e for i, e in enumerate(ELEMENTS) if mask & (1 << i))
 
 
-def check_flow_shape(obs_shape: tuple[int, ...]) -> None:
-    """ValueError unless ``obs_shape`` is a flow observation (T, 4, H, W)."""
-    if len(obs_shape) != 4 or obs_shape[1] != FLOW_CHANNELS:
+def check_obs_shape(obs_shape: tuple[int, ...], kind: str) -> None:
+    """ValueError unless ``obs_shape`` is one observation of ``kind``: flow (T, 4, H, W) or F/T
+    (T, 5)."""
+    if kind not in OBS_KINDS:
         raise ValueError(
-            "symmetry: acts on flow observations (frames, 4, rows, columns), got shape "
-            f"{tuple(obs_shape)}"
+            f"symmetry: acts on {' and '.join(OBS_KINDS)} observations, not {kind!r} (the RGB "
+            "frames' lighting is not mirror-symmetric)"
         )
+    flow = len(obs_shape) == 4 and obs_shape[1] == FLOW_CHANNELS
+    ft = len(obs_shape) == 2 and obs_shape[1] == FT_CHANNELS
+    if not (flow if kind == "flow" else ft):
+        want = "(frames, 4, rows, columns)" if kind == "flow" else "(samples, 5)"
+        raise ValueError(f"symmetry: a {kind} observation is {want}, got {tuple(obs_shape)}")
 
 
-def transform_obs(obs: np.ndarray, element: str) -> np.ndarray:
-    """``element`` applied to flow observations (..., 4, H, W); a new array of the same dtype."""
+def _check_element(element: str) -> None:
+    if element not in ELEMENTS:
+        raise ValueError(f"symmetry: element must be one of {ELEMENTS}, got {element!r}")
+
+
+def transform_obs(obs: np.ndarray, element: str, kind: str = "flow") -> np.ndarray:
+    """``element`` applied to observations of ``kind``: flow (..., 4, H, W) or F/T (..., 5); a
+    new array of the same dtype."""
+    _check_element(element)
+    if kind == "ft":
+        if obs.ndim < 1 or obs.shape[-1] != FT_CHANNELS:
+            raise ValueError(f"symmetry: expected F/T (..., 5), got shape {obs.shape}")
+        return obs * _FT_SIGNS[element].astype(obs.dtype)
+    if kind != "flow":
+        raise ValueError(f"symmetry: kind must be one of {OBS_KINDS}, got {kind!r}")
     if obs.ndim < 3 or obs.shape[-3] != FLOW_CHANNELS:
         raise ValueError(f"symmetry: expected flow (..., 4, H, W), got shape {obs.shape}")
     if element == "turn_180":
         return np.ascontiguousarray(obs[..., [2, 3, 0, 1], :, :])
-    if element not in ("mirror_x", "mirror_y"):
-        raise ValueError(f"symmetry: element must be one of {ELEMENTS}, got {element!r}")
     order = [0, 1, 2, 3] if element == "mirror_x" else [2, 3, 0, 1]
     out = np.ascontiguousarray(obs[..., order, :, ::-1])
     out[..., 0, :, :] *= -1
@@ -92,15 +120,17 @@ def transform_obs(obs: np.ndarray, element: str) -> np.ndarray:
 def transform_vec(v: np.ndarray, element: str) -> np.ndarray:
     """``element`` applied to errors or actions (..., n >= 3): the first three components are
     (x, y, theta); the rest (the critic's environment one-hot) are kept."""
+    _check_element(element)
     out = np.array(v, copy=True)
     out[..., :3] *= _SIGNS[element].astype(out.dtype)
     return out
 
 
-def augment(batch: Batch, rng: np.random.Generator) -> Batch:
-    """Each row of ``batch`` under one element drawn uniformly from the identity and those of its
-    ``symmetries`` mask, the same for its observation, next observation, errors and action. Rows
-    whose mask is 0 stay as they are; ``rng`` draws one number per row."""
+def augment(batch: Batch, rng: np.random.Generator, kind: str = "flow") -> Batch:
+    """Each row of ``batch`` (observations of ``kind``) under one element drawn uniformly from
+    the identity and those of its ``symmetries`` mask, the same for its observation, next
+    observation, errors and action. Rows whose mask is 0 stay as they are; ``rng`` draws one
+    number per row."""
     masks = batch.symmetries
     if masks is None:
         raise ValueError("symmetry: the batch carries no symmetry masks")
@@ -120,7 +150,7 @@ def augment(batch: Batch, rng: np.random.Generator) -> Batch:
         if len(rows) == 0:
             continue
         for k in ("obs", "next_obs"):
-            fields[k][rows] = transform_obs(fields[k][rows], element)
+            fields[k][rows] = transform_obs(fields[k][rows], element, kind)
         for k in ("state", "next_state", "action"):
             fields[k][rows] = transform_vec(fields[k][rows], element)
     return dataclasses.replace(batch, **fields)

@@ -216,12 +216,7 @@ class Trainer:
         )
         self.replay = ReplayBuffer(capacity, self.obs_shape, self.state_dim, 3, cfg.env.obs_mode)
         if cfg.augment_symmetry:
-            if cfg.env.obs_mode != "flow":
-                raise ValueError(
-                    f"augment_symmetry: only flow observations are mirror-symmetric, this run "
-                    f"observes {cfg.env.obs_mode!r}"
-                )
-            symmetry.check_flow_shape(self.obs_shape)
+            symmetry.check_obs_shape(self.obs_shape, cfg.env.obs_mode)
         self.episode = 0
         self.attempts_total = 0
         self.bootstrapped = False
@@ -418,7 +413,7 @@ class Trainer:
                 for _ in range(cfg.exploration.updates_per_attempt):
                     batch = self.replay.sample(cfg.td3.batch_size, self.rng)
                     if cfg.augment_symmetry:
-                        batch = symmetry.augment(batch, self.rng)
+                        batch = symmetry.augment(batch, self.rng, cfg.env.obs_mode)
                     out = self.agent.update(batch, update_actor=not frozen)
                     closs.append(out["critic_loss"])
                     if "actor_loss" in out:
