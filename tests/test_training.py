@@ -84,6 +84,13 @@ def test_named_configs_roundtrip_and_describe_the_paper() -> None:
     assert ft.env.obs_mode == "ft" and ft.network.actor == "ft" and ft.bootstrap.enabled
     assert [s.env for s in ft.curriculum.stages] == ["hole"]
     assert C.get_config("rl_rgb").env.obs_mode == "rgb"
+    # our mirror images: every TD3 config whose observation has them, and its quick variant
+    for name in ("rl_star", "rl_no_curriculum", "rl_ft"):
+        assert (
+            C.get_config(name).augment_symmetry and C.get_config(name + "_quick").augment_symmetry
+        )
+    assert not C.get_config("rl_rgb").augment_symmetry and not C.get_config("sl").augment_symmetry
+    assert not C.TrainConfig.from_dict({"name": "old_run"}).augment_symmetry
     assert C.get_config("sl").algo == "sl"
     q = C.get_config("rl_star_quick")
     assert q.budget == C.QUICK_BUDGET and q.network.lstm_hidden < 512
@@ -382,7 +389,8 @@ def test_symmetry_augmentation_stores_masks_and_augments_only_when_asked(tmp_pat
     from tactinsert.agents import symmetry
 
     plain = load_checkpoint(
-        train(tiny("rl_star", budget=80), tmp_path / "p", progress=False) / "checkpoint.pt"
+        train(tiny("rl_star", budget=80, augment_symmetry=False), tmp_path / "p", progress=False)
+        / "checkpoint.pt"
     )
     assert int(plain["replay"]["symmetries"].sum()) == 0
     cfg = tiny("rl_star", budget=80, augment_symmetry=True)

@@ -283,7 +283,9 @@ class TrainConfig:
     seed: int = 0  # seeds torch, the trainer's numpy RNG and (per episode) the env
     budget: int = 3000  # total RL attempts (paper: about 3000); bootstrap attempts not counted
     # TD3 learns from every sampled transition under a mirror symmetry of its environment drawn
-    # per row (``tactinsert.agents.symmetry``; flow only). Not in the paper; off in its configs.
+    # per row (``tactinsert.agents.symmetry``; flow and F/T). Not in the paper; on in the named
+    # flow and F/T configs since session 13 (docs/results.md 13.2), off here so that a config
+    # of an older run, which lacks the key, reads as it was trained.
     augment_symmetry: bool = False
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -362,7 +364,11 @@ def hole_only(objects: tuple[str, ...] = TRAINING_OBJECTS) -> tuple[StageConfig,
 
 
 def _rl_star() -> TrainConfig:
-    return TrainConfig(name="rl_star", curriculum=CurriculumConfig(stages=curriculum_stages()))
+    return TrainConfig(
+        name="rl_star",
+        augment_symmetry=True,
+        curriculum=CurriculumConfig(stages=curriculum_stages()),
+    )
 
 
 def _sl() -> TrainConfig:
@@ -380,10 +386,16 @@ def sum_sl_attempts(sl: SLConfig) -> int:
 
 
 def _rl_no_curriculum() -> TrainConfig:
-    return TrainConfig(name="rl_no_curriculum", curriculum=CurriculumConfig(stages=hole_only()))
+    return TrainConfig(
+        name="rl_no_curriculum",
+        augment_symmetry=True,
+        curriculum=CurriculumConfig(stages=hole_only()),
+    )
 
 
 def _rl_rgb() -> TrainConfig:
+    # No mirror images: the LEDs light the gel from one side, so a mirrored frame is not a frame
+    # the sensor could give (``agents.symmetry``).
     return TrainConfig(
         name="rl_rgb",
         env=EnvConfig(obs_mode="rgb"),
@@ -394,6 +406,7 @@ def _rl_rgb() -> TrainConfig:
 def _rl_ft() -> TrainConfig:
     return TrainConfig(
         name="rl_ft",
+        augment_symmetry=True,
         env=EnvConfig(obs_mode="ft"),
         network=dataclasses.replace(FT_NETWORK),
         curriculum=CurriculumConfig(stages=hole_only()),
