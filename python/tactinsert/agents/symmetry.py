@@ -73,6 +73,7 @@ def mask_of(env_name: str) -> int:
 
 
 def elements_of(mask: int) -> tuple[str, ...]:
+    """The elements a mask names, in ``ELEMENTS``' order."""
     return tuple(e for i, e in enumerate(ELEMENTS) if mask & (1 << i))
 
 
