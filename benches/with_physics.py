@@ -1,9 +1,9 @@
 """Run a ``tactinsert`` command on a simulator whose MJCF options are changed:
 ``benches/with_physics.py --cone pyramidal -- probe --attempts 2000 --out runs/probe_pyramidal``.
 
-For experiments on the physics itself (session 13: the friction cone, then pyramidal by
-default) with any command, without a physics option of its own; the change applies to every
-scene built in this process. ``tactinsert.scenes.GraspPhysics`` holds the defaults.
+For experiments on the physics itself (session 13: the friction cone, pyramidal until then)
+with any command, without a physics option of its own; the change applies to every scene built
+in this process. ``tactinsert.scenes.GraspPhysics`` holds the defaults.
 """
 
 from __future__ import annotations
@@ -31,7 +31,10 @@ def main() -> None:
             if n != 1:
                 raise SystemExit("with_physics: the scene's <option> names no cone to change")
         if args.no_multiccd:
-            xml = xml.replace('<flag multiccd="enable"/>', "")
+            flag = '<flag multiccd="enable"/>'
+            if flag not in xml:
+                raise SystemExit("with_physics: the scene's <option> enables no multiccd to drop")
+            xml = xml.replace(flag, "")
         return xml
 
     scenes.mjcf = changed

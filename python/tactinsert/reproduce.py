@@ -399,13 +399,13 @@ def wall_line(state: State) -> str:
     for name, info in state.data["evaluated"].items():
         we.setdefault(name, float(info.get("wall_s", 0.0)))
     tr, ev = sum(wt.values()), sum(we.values())
+    physics = GraspPhysics()
     return (
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; "
         f"wall time: training {tr / 60:.1f} min, evaluation {ev / 60:.1f} min "
         "(summed over every invocation, interrupted ones included). "
         + software_line()
-        + f" Physics: MuJoCo, {GraspPhysics().cone} friction cone, step "
-        f"1/{1 / GraspPhysics().timestep:.0f} s."
+        + f" Physics: MuJoCo, {physics.cone} friction cone, step 1/{1 / physics.timestep:.0f} s."
     )
 
 
