@@ -225,3 +225,55 @@ def test_replay_records_the_masks_and_loads_checkpoints_without_them() -> None:
     old.symmetries[:] = 5
     old.load_state_dict(state)
     np.testing.assert_array_equal(old.symmetries[:3], 0)
+
+
+def _quadrant_ft_data(n: int, rng: np.random.Generator, signs=(1.0, 1.0)):
+    """F/T windows (n, 8, 5) whose Fx, Ty carry the error's x and Fy, Tx its y, as the cell's do
+    (forces a vector, torques a pseudovector: the mirrors act on them as on the cell's), errors
+    (x, y) in one quadrant of +-(0.1 ... 0.5) given by ``signs``, theta 0."""
+    err = np.zeros((n, 3), np.float32)
+    err[:, :2] = rng.uniform(0.1, 0.5, (n, 2)) * np.asarray(signs)
+    obs = np.zeros((n, 8, 5), np.float32)
+    obs[..., 0] = err[:, None, 0]
+    obs[..., 1] = err[:, None, 1]
+    obs[..., 2] = 1.0
+    obs[..., 3] = 0.5 * err[:, None, 1]
+    obs[..., 4] = 0.5 * err[:, None, 0]
+    return obs + 0.01 * rng.standard_normal(obs.shape).astype(np.float32), err
+
+
+def test_a_regression_shown_the_mirror_images_predicts_the_quadrants_it_never_saw() -> None:
+    """Trained on errors of the +x, +y quadrant only, the regression with every point's mirror
+    images (a hole's mask: all three elements) predicts the other three quadrants as well as
+    the one it saw; without them it does not."""
+    import torch
+
+    from tactinsert.agents.networks import ActorSpec, build_actor
+    from tactinsert.agents.sl import RegressionConfig, fit_regression, regression_mse
+
+    rng = np.random.default_rng(0)
+    obs, err = _quadrant_ft_data(300, rng)
+    spec = ActorSpec(kind="ft", obs_shape=(8, 5), lstm_hidden=16, lstm_layers=1, mlp_hidden=(16,))
+    cfg = RegressionConfig(epochs=40, lr=1e-2, batch_size=30, shrink_outputs=False)
+    mse = {}
+    for name, masks in (("plain", None), ("mirrored", np.full(300, symmetry.mask_of("hole")))):
+        torch.manual_seed(0)
+        actor = build_actor(spec)
+        fit_regression(
+            actor, obs, err, cfg, np.random.default_rng(1), symmetries=masks, obs_kind="ft"
+        )
+        for signs in ((1, 1), (-1, 1), (1, -1), (-1, -1)):
+            o, e = _quadrant_ft_data(200, np.random.default_rng(9), signs)
+            mse[name, signs] = regression_mse(actor, o, e)
+    seen = mse["mirrored", (1, 1)]
+    assert seen < 0.005, mse
+    for signs in ((-1, 1), (1, -1), (-1, -1)):
+        assert mse["mirrored", signs] < max(2 * seen, 0.005), mse
+        assert mse["plain", signs] > 5 * mse["mirrored", signs], mse
+    # the masks are the points'; an observation the symmetries do not act on is refused
+    with pytest.raises(ValueError, match="symmetries: expected"):
+        fit_regression(build_actor(spec), obs, err, cfg, rng, symmetries=np.zeros(3), obs_kind="ft")
+    with pytest.raises(ValueError, match="lighting is not mirror-symmetric"):
+        fit_regression(
+            build_actor(spec), obs, err, cfg, rng, symmetries=np.zeros(300), obs_kind="rgb"
+        )

@@ -412,6 +412,36 @@ def test_symmetry_augmentation_stores_masks_and_augments_only_when_asked(tmp_pat
         Trainer(cfg_rgb, tmp_path / "rgb", progress=False)
 
 
+def test_sl_regression_sees_the_mirror_images_of_its_environments_when_asked(
+    tmp_path, monkeypatch
+) -> None:
+    """augment_symmetry on the SL config: the regression gets each point's mask, by the env
+    it was collected in (line, corner, U, hole: 2, 0, 2, 7); off, it gets none."""
+    from tactinsert.agents import symmetry
+    from tactinsert.training import trainer as trainer_mod
+
+    seen: dict[str, np.ndarray | None] = {}
+    real = trainer_mod.fit_regression
+
+    def spy(*args, **kwargs):
+        seen["masks"] = kwargs.get("symmetries")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_mod, "fit_regression", spy)
+    cfg = tiny("sl", augment_symmetry=False)
+    train(cfg, tmp_path / "plain", progress=False)
+    assert seen["masks"] is None
+    cfg = tiny("sl", augment_symmetry=True)
+    run = train(cfg, tmp_path / "mirrored", progress=False)
+    masks = seen["masks"]
+    per_env = cfg.sl.attempts_per_env
+    assert len(masks) >= per_env * len(cfg.sl.envs)  # at least one observation per attempt
+    blocks = list(dict.fromkeys(masks.tolist()))
+    assert blocks == [symmetry.mask_of("line_wall"), 0, symmetry.mask_of("hole")]
+    assert masks[0] == 2 and masks[-1] == 7 and (masks == 0).any()
+    assert isinstance(load_policy(run), SLPolicy)
+
+
 def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
     from tactinsert.agents.sl import output_layer
 

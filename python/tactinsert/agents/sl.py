@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from tactinsert.agents import symmetry
+
 
 @dataclass
 class RegressionConfig:
@@ -121,22 +123,33 @@ def fit_regression(
     config: RegressionConfig,
     rng: np.random.Generator,
     groups: np.ndarray | None = None,
+    symmetries: np.ndarray | None = None,
+    obs_kind: str = "flow",
 ) -> FitResult:
     """Train ``actor`` to output ``targets`` with MSE. With ``config.validation_fraction`` > 0 a
     random part of the points is held back and the weights of the epoch with the lowest
     validation MSE are restored at the end (epoch 0, the untrained weights, included).
     ``groups`` (N,): points of one group (the attempts of one episode: same grasp, same yaw
     error) go to the same side of that split, so that validation does not reward recognising an
-    episode seen in training."""
+    episode seen in training.
+
+    ``symmetries`` (N,): each point's symmetry bit mask (``agents.symmetry``); with it, every
+    row of a training batch is put under an element of its mask (or none), drawn per row, the
+    same for its observation (of ``obs_kind``) and its target (an action, which mirrors as the
+    error does). Validation and the output gains see the points as they are."""
     if len(obs) != len(targets) or len(obs) == 0:
         raise ValueError(
             f"obs/targets: expected the same non-zero length, got {len(obs)}, {len(targets)}"
         )
+    if symmetries is not None:
+        symmetries = np.asarray(symmetries)
+        if symmetries.shape != (len(obs),):
+            raise ValueError(f"symmetries: expected ({len(obs)},), got {symmetries.shape}")
+        symmetry.check_obs_shape(tuple(obs.shape[1:]), obs_kind)
     val_idx, fit_idx = validation_split(len(obs), config.validation_fraction, rng, groups)
     n_val = len(val_idx)
     dev = next(actor.parameters()).device
     opt = torch.optim.Adam(actor.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    y_all = torch.as_tensor(targets, dtype=torch.float32)
     result = FitResult(epoch_losses=[], validation_points=n_val)
     best_state = None
 
@@ -157,8 +170,12 @@ def fit_regression(
         total = 0.0
         for i in range(0, len(perm), config.batch_size):
             idx = perm[i : i + config.batch_size]
-            x = torch.as_tensor(obs[idx], device=dev).float()
-            loss = nn.functional.mse_loss(actor(x), y_all[idx].to(dev))
+            xb, yb = obs[idx], targets[idx]
+            if symmetries is not None:
+                pick = symmetry.draw(symmetries[idx], rng)
+                (xb,), (yb,) = symmetry.apply_drawn(pick, obs_kind, (xb,), (yb,))
+            x = torch.as_tensor(xb, device=dev).float()
+            loss = nn.functional.mse_loss(actor(x), torch.as_tensor(yb, device=dev).float())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

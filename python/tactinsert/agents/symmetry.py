@@ -127,31 +127,53 @@ def transform_vec(v: np.ndarray, element: str) -> np.ndarray:
     return out
 
 
+def draw(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Per row of ``masks`` (symmetry bit masks), an element drawn uniformly from the identity
+    and those its mask names: 0 for the identity, i + 1 for ``ELEMENTS[i]``. ``rng`` draws one
+    number per row."""
+    masks = np.asarray(masks).reshape(-1)
+    u = rng.random(len(masks))
+    pick = np.zeros(len(masks), np.int64)
+    for r, m in enumerate(masks):
+        choices = [0] + [i + 1 for i in range(len(ELEMENTS)) if int(m) & (1 << i)]
+        pick[r] = choices[min(int(u[r] * len(choices)), len(choices) - 1)]
+    return pick
+
+
+def apply_drawn(
+    pick: np.ndarray, kind: str, obs: tuple[np.ndarray, ...], vecs: tuple[np.ndarray, ...]
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Row r of every array in ``obs`` (observations of ``kind``) and ``vecs`` (errors, actions)
+    under the element ``pick[r]`` of ``draw``: new arrays, the inputs untouched."""
+    out_obs = [np.array(a, copy=True) for a in obs]
+    out_vecs = [np.array(a, copy=True) for a in vecs]
+    for i, element in enumerate(ELEMENTS):
+        rows = np.flatnonzero(pick == i + 1)
+        if len(rows) == 0:
+            continue
+        for a in out_obs:
+            a[rows] = transform_obs(a[rows], element, kind)
+        for a in out_vecs:
+            a[rows] = transform_vec(a[rows], element)
+    return out_obs, out_vecs
+
+
 def augment(batch: Batch, rng: np.random.Generator, kind: str = "flow") -> Batch:
     """Each row of ``batch`` (observations of ``kind``) under one element drawn uniformly from
     the identity and those of its ``symmetries`` mask, the same for its observation, next
     observation, errors and action. Rows whose mask is 0 stay as they are; ``rng`` draws one
     number per row."""
-    masks = batch.symmetries
-    if masks is None:
+    if batch.symmetries is None:
         raise ValueError("symmetry: the batch carries no symmetry masks")
-    u = rng.random(len(masks))
-    pick = np.zeros(len(masks), np.int64)  # 0: identity, i + 1: ELEMENTS[i]
-    for r, m in enumerate(masks):
-        choices = [0] + [i + 1 for i in range(len(ELEMENTS)) if int(m) & (1 << i)]
-        pick[r] = choices[min(int(u[r] * len(choices)), len(choices) - 1)]
+    pick = draw(batch.symmetries, rng)
     if not pick.any():
         return batch
-    fields = {
-        k: np.array(getattr(batch, k), copy=True)
-        for k in ("obs", "next_obs", "state", "next_state", "action")
-    }
-    for i, element in enumerate(ELEMENTS):
-        rows = np.flatnonzero(pick == i + 1)
-        if len(rows) == 0:
-            continue
-        for k in ("obs", "next_obs"):
-            fields[k][rows] = transform_obs(fields[k][rows], element, kind)
-        for k in ("state", "next_state", "action"):
-            fields[k][rows] = transform_vec(fields[k][rows], element)
-    return dataclasses.replace(batch, **fields)
+    (obs, next_obs), (state, next_state, action) = apply_drawn(
+        pick,
+        kind,
+        (batch.obs, batch.next_obs),
+        (batch.state, batch.next_state, batch.action),
+    )
+    return dataclasses.replace(
+        batch, obs=obs, next_obs=next_obs, state=state, next_state=next_state, action=action
+    )

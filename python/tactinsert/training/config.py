@@ -283,9 +283,10 @@ class TrainConfig:
     seed: int = 0  # seeds torch, the trainer's numpy RNG and (per episode) the env
     budget: int = 3000  # total RL attempts (paper: about 3000); bootstrap attempts not counted
     # TD3 learns from every sampled transition under a mirror symmetry of its environment drawn
-    # per row (``tactinsert.agents.symmetry``; flow and F/T). Not in the paper; on in the named
-    # flow and F/T configs since session 13 (docs/results.md 13.2), off here so that a config
-    # of an older run, which lacks the key, reads as it was trained.
+    # per row (``tactinsert.agents.symmetry``; flow and F/T); with algo "sl", the SL regression
+    # from every batch row likewise (RL's bootstrap fit is not augmented). Not in the paper; on
+    # in the named flow and F/T RL configs since session 13 (docs/results.md 13.2), off here so
+    # that a config of an older run, which lacks the key, reads as it was trained.
     augment_symmetry: bool = False
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -312,8 +312,15 @@ class Trainer:
             "rmse_theta_deg": float(math.degrees(rmse_phys[2])),
         }
 
-    def fit_actor(self, train: Collected, heldout: Collected, reg: Any) -> dict[str, Any]:
-        """Normalise the actor's input on ``train``, fit the error regression, report held-out."""
+    def fit_actor(
+        self,
+        train: Collected,
+        heldout: Collected,
+        reg: Any,
+        symmetries: np.ndarray | None = None,
+    ) -> dict[str, Any]:
+        """Normalise the actor's input on ``train``, fit the error regression, report held-out.
+        ``symmetries``: per point of ``train``, the mirror images the fit may show it as."""
         x = np.stack(train.obs)
         y = self._targets(train.errors)
         xh = np.stack(heldout.obs)
@@ -321,7 +328,16 @@ class Trainer:
         mean, std = channel_stats(torch.as_tensor(x), self.agent.actor.channel_axis)
         self.agent.actor.set_normalization(mean, std)
         before = self._regression_report(xh, yh)
-        fit = fit_regression(self.agent.actor, x, y, reg, self.rng, groups=np.asarray(train.groups))
+        fit = fit_regression(
+            self.agent.actor,
+            x,
+            y,
+            reg,
+            self.rng,
+            groups=np.asarray(train.groups),
+            symmetries=symmetries,
+            obs_kind=self.cfg.env.obs_mode,
+        )
         after = self._regression_report(xh, yh)
         self.agent.sync_actor_target()
         zero = float(np.mean(yh**2))
@@ -722,6 +738,7 @@ class Trainer:
         t0 = time.perf_counter()
         train = Collected([], [], [], [])
         held = Collected([], [], [], [])
+        masks: list[int] = []  # per training point, with augment_symmetry
         for k, env_name in enumerate(sl.envs):
             c = self.collect_random(env_name, sl.attempts_per_env, _SEED_SL + 4096 * k)
             h = self.collect_random(
@@ -730,6 +747,7 @@ class Trainer:
             train.obs += c.obs
             train.errors += c.errors
             train.groups += [g + (k << 32) for g in c.groups]  # distinct across envs
+            masks += [self.symmetries_of(env_name)] * len(c.obs)
             held.obs += h.obs
             held.errors += h.errors
             for row in c.rows:
@@ -748,7 +766,9 @@ class Trainer:
                 self.metrics.append(row)
         self.seconds["env"] += time.perf_counter() - t0
         t1 = time.perf_counter()
-        result = self.fit_actor(train, held, sl.regression)
+        result = self.fit_actor(
+            train, held, sl.regression, np.asarray(masks) if self.cfg.augment_symmetry else None
+        )
         self.seconds["update"] += time.perf_counter() - t1
         self.bootstrap_result = result
         atomic_io.write_json(self.out / "sl.json", result)
