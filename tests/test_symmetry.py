@@ -1,5 +1,6 @@
 """The cell's mirror symmetries: their algebra, their truth in the simulator, the augmentation of
-TD3's batches and the replay's record of which symmetries each transition has."""
+TD3's batches and of the SL regression's, and the replay's record of which symmetries each
+transition has."""
 
 from __future__ import annotations
 

@@ -24,13 +24,14 @@ over random blocked hole attempts the flow of the transformed error differs from
 flow by a median 1-10 % of what it differs from the untransformed flow (the turn 1 %, the
 mirrors 1-2 % on the cuboid and hexagon, 4-10 % on the cylinder and ellipse, whose round bottom
 can roll either way off the rim). With MuJoCo's pyramidal friction cone, used before session 13,
-the mirrors failed on the round objects (median 15 %, a third of the attempts above 30 %). The reward, termination and success depend on the error's size only, so a
-transition reflected as a whole (observations, true errors, action) is a transition the cell
-could have produced. ``augment`` applies one element, drawn per row among those valid for its
-environment (identity included), to a sampled batch: the replay holds each attempt once and the
-learner sees all its mirror images (``TrainConfig.augment_symmetry``; our addition, not the
-paper's). The RGB frames are not symmetric (the LEDs light the gel from one side): flow and
-F/T only.
+the mirrors failed on the round objects (median 15 %, a third of the attempts above 30 %). The
+reward, termination and success depend on the error's size only, so a transition reflected as a
+whole (observations, true errors, action) is a transition the cell could have produced.
+``augment`` applies one element, drawn per row among those valid for its environment (identity
+included), to a sampled batch: the replay holds each attempt once and the learner sees all its
+mirror images (``TrainConfig.augment_symmetry``; our addition, not the paper's). ``draw`` and
+``apply_drawn`` do the same for the SL regression's batches (``agents.sl.fit_regression``).
+The RGB frames are not symmetric (the LEDs light the gel from one side): flow and F/T only.
 """
 
 from __future__ import annotations
