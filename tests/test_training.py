@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -436,9 +437,8 @@ def test_sl_regression_sees_the_mirror_images_of_its_environments_when_asked(
     masks = seen["masks"]
     per_env = cfg.sl.attempts_per_env
     assert len(masks) >= per_env * len(cfg.sl.envs)  # at least one observation per attempt
-    blocks = list(dict.fromkeys(masks.tolist()))
-    assert blocks == [symmetry.mask_of("line_wall"), 0, symmetry.mask_of("hole")]
-    assert masks[0] == 2 and masks[-1] == 7 and (masks == 0).any()
+    runs = [m for m, _ in itertools.groupby(masks.tolist())]  # one run per env, in order
+    assert runs == [symmetry.mask_of(e) for e in cfg.sl.envs] == [2, 0, 2, 7]
     assert isinstance(load_policy(run), SLPolicy)
 
 
