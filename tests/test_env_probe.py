@@ -92,6 +92,32 @@ def test_probe_command_rejects_a_negative_grasp_range(tmp_path: Path, capsys) ->
     assert not (tmp_path / "probe.json").exists()
 
 
+def test_flow_summary_recovers_a_rigid_motion_and_ignores_a_dilation() -> None:
+    """A known field per pad: a translation (a, b) plus a small rotation t (dx = a - t v,
+    dy = b + t u) gives means (a, b) and the rotation terms (-t, t); a radial dilation on top
+    (the gel pushed outward by pressing) changes none of the four."""
+    h, w = 6, 8
+    v = (np.arange(h) - 2.5)[:, None] * np.ones((1, w))
+    u = np.ones((h, 1)) * (np.arange(w) - 3.5)[None]
+    flow = np.zeros((3, 4, h, w))  # 3 frames
+    motions = [(2.0, -1.0, 0.1), (-0.5, 3.0, -0.05)]  # (a, b, t) per pad
+    for pad, (a, b, t) in enumerate(motions):
+        for f in range(3):
+            k = f + 1  # each frame the motion grows
+            flow[f, 2 * pad] = k * (a - t * v) + 0.3 * u
+            flow[f, 2 * pad + 1] = k * (b + t * u) + 0.3 * v
+    got = probe.flow_summary(flow)
+    assert got.shape == (3, 8)
+    for pad, (a, b, t) in enumerate(motions):
+        for f in range(3):
+            k = f + 1
+            np.testing.assert_allclose(
+                got[f, 4 * pad : 4 * pad + 4], k * np.array([a, b, -t, t]), atol=1e-12
+            )
+    # leading batch dimensions pass through
+    assert probe.flow_summary(np.stack([flow, flow])).shape == (2, 3, 8)
+
+
 def test_pooled_markers_by_hand() -> None:
     """Per-cell means of known marker displacements, in the flow's channel order."""
     # 4 markers on a 480x640 image: cells of 80x80 px on a (6, 8) grid

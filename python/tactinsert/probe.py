@@ -73,6 +73,29 @@ def pooled_features(obs: np.ndarray, mode: str) -> np.ndarray:
     return x.reshape(-1)
 
 
+def flow_summary(flow: np.ndarray) -> np.ndarray:
+    """Four numbers per pad and frame of a flow field (..., F, 4, H, W) (channels: pad 0 dx, dy,
+    pad 1 dx, dy; rows down the image, v, and columns across, u): the mean dx and dy (the
+    object's in-grasp translation along the pad and up it), d(dx)/dv (its rotation in the pad's
+    plane, which shears a tall contact strip along u) and d(dy)/du (the same rotation seen across
+    the pad), least squares over the grid, in px and px per grid step. Returns (..., F, 8): pad 0's
+    four, then pad 1's."""
+    x = np.asarray(flow, dtype=np.float64)
+    h, w = x.shape[-2:]
+    v = (np.arange(h) - (h - 1) / 2)[:, None] * np.ones((1, w))
+    u = np.ones((h, 1)) * (np.arange(w) - (w - 1) / 2)[None]
+    out = []
+    for pad in range(2):
+        dx, dy = x[..., 2 * pad, :, :], x[..., 2 * pad + 1, :, :]
+        out += [
+            dx.mean(axis=(-2, -1)),
+            dy.mean(axis=(-2, -1)),
+            (dx * v).sum(axis=(-2, -1)) / (v * v).sum(),
+            (dy * u).sum(axis=(-2, -1)) / (u * u).sum(),
+        ]
+    return np.stack(out, axis=-1)
+
+
 def pooled_markers(
     markers: np.ndarray,
     reference: np.ndarray,
@@ -213,39 +236,23 @@ def r2(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     return 1.0 - ss_res / np.maximum(ss_tot, 1e-30)
 
 
-def _rbf_scores(
-    x: np.ndarray,
-    y: np.ndarray,
-    fit: np.ndarray,
-    val: np.ndarray,
-    train: np.ndarray,
-    test: np.ndarray,
-    cfg: ProbeConfig,
-) -> dict[str, Any]:
-    """Held-out R^2 of the kernel readout: (alpha, width) picked per axis on the validation
-    split, refitted on the whole train split, as for the ridge."""
-    grid = [(a, g) for a in cfg.rbf_alphas for g in cfg.rbf_gamma_scales]
-    val_r2 = {h: r2(y[val], rbf_predict(rbf_fit(x[fit], y[fit], *h), x[val])) for h in grid}
-    best = [max(grid, key=lambda h, k=k: float(val_r2[h][k])) for k in range(3)]
-    pred = np.empty_like(y[test])
-    for h in sorted(set(best)):
-        p = rbf_predict(rbf_fit(x[train], y[train], *h), x[test])
-        for k in range(3):
-            if best[k] == h:
-                pred[:, k] = p[:, k]
-    score = r2(y[test], pred)
-    return {
-        "alpha": {ax: float(h[0]) for ax, h in zip(AXES, best, strict=True)},
-        "gamma_scale": {ax: float(h[1]) for ax, h in zip(AXES, best, strict=True)},
-        **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
-    }
+@dataclass(frozen=True)
+class Split:
+    """One object's usable attempts: ``test`` held out, ``train`` = ``fit`` + ``val``."""
+
+    fit: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+
+    @property
+    def train(self) -> np.ndarray:
+        return np.concatenate([self.val, self.fit])
 
 
-def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
-    """Held-out R^2 per object, mode and axis (alpha picked per axis on a validation split of the
-    train)."""
+def splits(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Split]:
+    """The probe's split of each object's usable (stable) attempts, drawn from ``cfg.seed``."""
     rng = np.random.default_rng(cfg.seed)
-    results: dict[str, Any] = {}
+    out = {}
     for oi, obj in enumerate(cfg.objects):
         idx = np.flatnonzero((data["object"] == oi) & ~data["unstable"])
         idx = rng.permutation(idx)
@@ -254,29 +261,76 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
         n_test = max(2, int(round(len(idx) * cfg.test_fraction)))
         test, train = idx[:n_test], idx[n_test:]
         n_val = max(2, len(train) // 5)
-        val, fit = train[:n_val], train[n_val:]
-        y = data["error"]
-        results[obj] = {"n_train": int(len(train)), "n_test": int(len(test))}
-        for m in MODES:
+        out[obj] = Split(fit=train[n_val:], val=train[:n_val], test=test)
+    return out
+
+
+def _per_axis_heldout(
+    fit_fn: Any,
+    predict_fn: Any,
+    grid: list[Any],
+    x: np.ndarray,
+    y: np.ndarray,
+    split: Split,
+) -> tuple[list[Any], np.ndarray]:
+    """One readout per axis: the hyperparameters picked per axis on the validation split (a
+    common choice on the mean over x, y, theta let theta, unpredictable, choose it for x, y),
+    refitted on the whole train split; returns the choice per axis and the test predictions."""
+    val_r2 = {
+        h: r2(y[split.val], predict_fn(fit_fn(x[split.fit], y[split.fit], *h), x[split.val]))
+        for h in grid
+    }
+    best = [max(grid, key=lambda h, k=k: float(val_r2[h][k])) for k in range(3)]
+    pred = np.empty_like(y[split.test])
+    for h in sorted(set(best)):
+        p = predict_fn(fit_fn(x[split.train], y[split.train], *h), x[split.test])
+        for k in range(3):
+            if best[k] == h:
+                pred[:, k] = p[:, k]
+    return best, pred
+
+
+def ridge_heldout(
+    x: np.ndarray, y: np.ndarray, split: Split, cfg: ProbeConfig
+) -> tuple[list[float], np.ndarray]:
+    """The linear readout: alpha per axis, and its predictions on the test split."""
+    best, pred = _per_axis_heldout(
+        ridge_fit, ridge_predict, [(a,) for a in cfg.alphas], x, y, split
+    )
+    return [h[0] for h in best], pred
+
+
+def rbf_heldout(
+    x: np.ndarray, y: np.ndarray, split: Split, cfg: ProbeConfig
+) -> tuple[list[tuple[float, float]], np.ndarray]:
+    """The kernel readout: (alpha, width scale) per axis, and its predictions on the test split."""
+    grid = [(a, g) for a in cfg.rbf_alphas for g in cfg.rbf_gamma_scales]
+    return _per_axis_heldout(rbf_fit, rbf_predict, grid, x, y, split)
+
+
+def fit_and_score(
+    data: dict[str, np.ndarray], cfg: ProbeConfig, modes: tuple[str, ...] = MODES
+) -> dict[str, Any]:
+    """Held-out R^2 per object, mode and axis of the linear and the kernel readout (their
+    hyperparameters picked per axis on a validation split of the train). ``modes``: the
+    ``feat_<mode>`` arrays of ``data`` to score."""
+    y = data["error"]
+    results: dict[str, Any] = {}
+    for obj, split in splits(data, cfg).items():
+        results[obj] = {"n_train": int(len(split.train)), "n_test": int(len(split.test))}
+        for m in modes:
             x = data[f"feat_{m}"]
-            # one ridge per axis: alpha picked per axis on the validation split (a common alpha
-            # picked on the mean over x, y, theta let theta, unpredictable, choose it for x, y)
-            val_r2 = {
-                a: r2(y[val], ridge_predict(ridge_fit(x[fit], y[fit], a), x[val]))
-                for a in cfg.alphas
-            }
-            best = [max(cfg.alphas, key=lambda a, k=k: float(val_r2[a][k])) for k in range(3)]
-            pred = np.empty_like(y[test])
-            for a in sorted(set(best)):
-                p = ridge_predict(ridge_fit(x[train], y[train], a), x[test])
-                for k in range(3):
-                    if best[k] == a:
-                        pred[:, k] = p[:, k]
-            score = r2(y[test], pred)
+            alphas, pred = ridge_heldout(x, y, split, cfg)
+            hyper, pred_rbf = rbf_heldout(x, y, split, cfg)
+            score, score_rbf = r2(y[split.test], pred), r2(y[split.test], pred_rbf)
             results[obj][m] = {
-                "alpha": {ax: float(a) for ax, a in zip(AXES, best, strict=True)},
+                "alpha": {ax: float(a) for ax, a in zip(AXES, alphas, strict=True)},
                 **{ax: float(s) for ax, s in zip(AXES, score, strict=True)},
-                "rbf": _rbf_scores(x, y, fit, val, train, test, cfg),
+                "rbf": {
+                    "alpha": {ax: float(h[0]) for ax, h in zip(AXES, hyper, strict=True)},
+                    "gamma_scale": {ax: float(h[1]) for ax, h in zip(AXES, hyper, strict=True)},
+                    **{ax: float(s) for ax, s in zip(AXES, score_rbf, strict=True)},
+                },
             }
     b, t = data["blocked"], data["blocked_truth"]
     results["slip_detector"] = {
