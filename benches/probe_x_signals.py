@@ -18,7 +18,9 @@ From a ``tactinsert probe --save-features`` run, per training object, three thin
 
 Run: ``.venv/bin/python benches/probe_x_signals.py runs/s15/probe/probe_features.npz`` (the
 probe: ``tactinsert probe --attempts 2000 --seed 0 --save-features --out runs/s15/probe``);
-about 1 min. The last printed line is one JSON object.
+about 1 min. ``--plot PATH``: the flow's held-out linear x against the true x, per object, the
+attempts whose y is within the gap apart from the others. The last printed line is one JSON
+object.
 """
 
 from __future__ import annotations
@@ -47,9 +49,35 @@ def _truth_sets(truth: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
+def _plot(
+    scatter: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    scores: dict[str, dict],
+    gap: float,
+    path: Path,
+) -> None:
+    from tactinsert.plots import plt, save_figure
+
+    fig, axes = plt.subplots(1, len(scatter), figsize=(3.4 * len(scatter), 3.4), sharey=True)
+    for ax, (obj, (true, pred, y_in)) in zip(np.atleast_1d(axes), scatter.items(), strict=True):
+        s = scores[obj]["flow"]
+        for sel, colour, label in (
+            (y_in, "tab:blue", f"|y| < {gap * 1e3:.1f} mm: R^2 {s['x y_within_gap']:.2f}"),
+            (~y_in, "tab:orange", f"|y| beyond: R^2 {s['x y_beyond_gap']:.2f}"),
+        ):
+            ax.scatter(true[sel] * 1e3, pred[sel] * 1e3, s=8, c=colour, alpha=0.7, label=label)
+        lim = 1e3 * float(np.abs(true).max())
+        ax.plot([-lim, lim], [-lim, lim], "k:", lw=0.8)
+        ax.set_title(f"{obj}: flow x, R^2 {s['x']:.2f}")
+        ax.set_xlabel("true x error (mm)")
+        ax.legend(fontsize=7, loc="upper left")
+    np.atleast_1d(axes)[0].set_ylabel("held-out linear readout (mm)")
+    save_figure(fig, path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("features", type=Path, help="probe_features.npz of a probe run")
+    ap.add_argument("--plot", type=Path, help="PNG of the flow's held-out x against the truth")
     args = ap.parse_args()
     data = dict(np.load(args.features))
     meta = args.features.with_name("probe.json")
@@ -67,6 +95,7 @@ def main() -> None:
     gap = side_gap("hole")
     y = data["error"]
     out: dict[str, dict] = {}
+    scatter: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for obj, split in probe.splits(data, cfg).items():
         yt = y[split.test]
         y_in = np.abs(yt[:, 1]) < gap
@@ -76,6 +105,8 @@ def main() -> None:
             x = data[f"feat_{mode}"]
             _, lin = probe.ridge_heldout(x, y, split, cfg)
             _, ker = probe.rbf_heldout(x, y, split, cfg)
+            if mode == "flow":
+                scatter[obj] = (yt[:, 0], lin[:, 0], y_in)
             row[mode] = {
                 "x": float(probe.r2(yt, lin)[0]),
                 "x y_within_gap": float(probe.r2(yt[y_in], lin[y_in])[0]),
@@ -104,6 +135,9 @@ def main() -> None:
             row[name] = {"rbf x": float(s[0]), "rbf y": float(s[1])}
         out[obj] = row
         print(obj, json.dumps(row, indent=None))
+    if args.plot is not None:
+        _plot(scatter, out, gap, args.plot)
+        print(f"wrote {args.plot}")
     print(json.dumps({"features": str(args.features), "side_gap_mm": gap * 1e3, "objects": out}))
 
 

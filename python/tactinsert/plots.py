@@ -26,7 +26,8 @@ from tactinsert import atomic_io, paper  # noqa: E402
 from tactinsert.evaluation import EvalResult, TrialRecord  # noqa: E402
 
 
-def _save(fig: Any, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Write a figure as PNG (atomically) and close it."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
@@ -115,7 +116,7 @@ def plot_learning_curves(
         ax.set_title(f"{paper.POLICY_LABELS.get(name, name)}: rolling mean over {window} episodes")
     axes[-1, 0].set_xlabel("attempts (data points) so far")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _grouped(
@@ -164,7 +165,7 @@ def _grouped(
         ax.set_yticks(range(0, 101, 20))
     ax.legend(fontsize=7, ncol=6, loc="upper center")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_success(results: Sequence[EvalResult], path: str | Path) -> Path:
@@ -216,7 +217,7 @@ def plot_failures(trials: Sequence[TrialRecord], path: str | Path, title: str = 
     axes[2].legend(fontsize=7)
     fig.suptitle(title or "Outcome against the initial error")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def failure_table(trials: Sequence[TrialRecord]) -> dict[str, float]:
