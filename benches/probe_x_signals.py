@@ -77,9 +77,10 @@ def _plot(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("features", type=Path, help="probe_features.npz of a probe run")
+    ap.add_argument("--first", type=int, help="only the first N attempts (how R^2 grows with data)")
     ap.add_argument("--plot", type=Path, help="PNG of the flow's held-out x against the truth")
     args = ap.parse_args()
-    data = dict(np.load(args.features))
+    data = {k: v[: args.first] for k, v in np.load(args.features).items()}
     meta = args.features.with_name("probe.json")
     cfg = probe.ProbeConfig()
     if meta.exists():  # the objects' order and the split's seed of that run
