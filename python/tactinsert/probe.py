@@ -308,17 +308,14 @@ def rbf_heldout(
     return _per_axis_heldout(rbf_fit, rbf_predict, grid, x, y, split)
 
 
-def fit_and_score(
-    data: dict[str, np.ndarray], cfg: ProbeConfig, modes: tuple[str, ...] = MODES
-) -> dict[str, Any]:
+def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
     """Held-out R^2 per object, mode and axis of the linear and the kernel readout (their
-    hyperparameters picked per axis on a validation split of the train). ``modes``: the
-    ``feat_<mode>`` arrays of ``data`` to score."""
+    hyperparameters picked per axis on a validation split of the train)."""
     y = data["error"]
     results: dict[str, Any] = {}
     for obj, split in splits(data, cfg).items():
         results[obj] = {"n_train": int(len(split.train)), "n_test": int(len(split.test))}
-        for m in modes:
+        for m in MODES:
             x = data[f"feat_{m}"]
             alphas, pred = ridge_heldout(x, y, split, cfg)
             hyper, pred_rbf = rbf_heldout(x, y, split, cfg)
