@@ -47,6 +47,38 @@ def test_rbf_readout_recovers_a_magnitude_that_a_linear_one_cannot() -> None:
     assert rbf[2] < 0.1  # noise stays unpredictable
 
 
+def test_splits_and_heldout_readouts() -> None:
+    """The probe's split per object: disjoint, unstable attempts left out, a quarter held out;
+    a readout of features that hold x and y exactly gets them back on the held-out part, and
+    theta (noise) not; an object with too few usable attempts is refused by name."""
+    rng = np.random.default_rng(2)
+    n = 400
+    err = rng.uniform(-1.0, 1.0, size=(n, 3))
+    data = {
+        "error": err,
+        "object": np.arange(n) % 2,
+        "unstable": np.arange(n) % 10 == 0,
+        "feat": np.concatenate([err[:, :2], rng.normal(size=(n, 5))], axis=1),
+    }
+    cfg = probe.ProbeConfig(objects=("cuboid", "cylinder"), seed=3)
+    sp = probe.splits(data, cfg)
+    for oi, obj in enumerate(cfg.objects):
+        s = sp[obj]
+        usable = np.flatnonzero((data["object"] == oi) & ~data["unstable"])
+        parts = np.concatenate([s.fit, s.val, s.test])
+        assert sorted(parts.tolist()) == usable.tolist()  # disjoint, complete
+        assert len(s.test) == round(len(usable) * cfg.test_fraction)
+        assert sorted(s.train.tolist()) == sorted(np.concatenate([s.fit, s.val]).tolist())
+        for heldout in (probe.ridge_heldout, probe.rbf_heldout):
+            hyper, pred = heldout(data["feat"], err, s, cfg)
+            assert len(hyper) == 3 and pred.shape == (len(s.test), 3)
+            score = probe.r2(err[s.test], pred)
+            assert score[0] > 0.95 and score[1] > 0.95 and score[2] < 0.2
+    few = dict(data, unstable=data["object"] == 1)  # no usable cylinder attempt
+    with pytest.raises(ValueError, match="cylinder has 0 usable attempts"):
+        probe.splits(few, cfg)
+
+
 def test_pooled_features_shapes() -> None:
     assert probe.pooled_features(np.zeros((12, 4, 24, 32), np.float32), "flow").shape == (
         12 * 4 * 6 * 8,
