@@ -154,7 +154,8 @@ class State:
             self.save()
 
     def add_wall(self, kind: str, name: str, seconds: float) -> None:
-        """Accumulate wall time per step over invocations (interrupted ones included)."""
+        """Accumulate wall time per step over invocations (those stopped by Ctrl-C or SIGTERM
+        included; a process killed outright, SIGKILL, records nothing of its unfinished step)."""
         with self.lock:
             w = self.data.setdefault("wall_s", {}).setdefault(kind, {})
             w[name] = w.get(name, 0.0) + seconds
@@ -403,7 +404,8 @@ def wall_line(state: State) -> str:
     return (
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; "
         f"wall time: training {tr / 60:.1f} min, evaluation {ev / 60:.1f} min "
-        "(summed over every invocation, interrupted ones included). "
+        "(summed over every invocation, those stopped by Ctrl-C or SIGTERM included; "
+        "a killed one's unfinished step is not counted). "
         + software_line()
         + f" Physics: MuJoCo, {physics.cone} friction cone, step 1/{1 / physics.timestep:.0f} s."
     )
