@@ -194,6 +194,34 @@ def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path):
     assert state["wall_s"]["train"]["rl_ft"] >= 0.05 and "rl_ft" not in state["trained"]
 
 
+def test_a_running_step_records_its_wall_time_as_it_goes(tmp_path):
+    """A step's time reaches the state file while it runs (what a kill, which no ``finally``
+    sees, leaves of it), and its total at the end is the step's whole duration, counted once."""
+    import time
+
+    from tactinsert.reproduce import State
+
+    path = tmp_path / "reproduce.json"
+    state = State(path, {"seed": 0})
+    t0 = time.perf_counter()
+    with state.timed("train", "rl_star", every=0.02):
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:  # the ticker writes within a few of its periods
+            time.sleep(0.02)
+            saved = json.loads(path.read_text()).get("wall_s", {}).get("train", {})
+            if saved.get("rl_star", 0.0) > 0.05:
+                break
+        assert saved.get("rl_star", 0.0) > 0.05  # on disk before the step ended
+    total = time.perf_counter() - t0
+    got = json.loads(path.read_text())["wall_s"]["train"]["rl_star"]
+    assert got == pytest.approx(total, abs=0.01)
+    # a second invocation's step adds to it; an exception inside still counts
+    with pytest.raises(RuntimeError), State(path, {"seed": 0}).timed("train", "rl_star"):
+        time.sleep(0.03)
+        raise RuntimeError("stopped")
+    assert json.loads(path.read_text())["wall_s"]["train"]["rl_star"] >= got + 0.03
+
+
 def test_retrained_checkpoint_is_evaluated_again(tmp_path):
     cfg = small_cfg(tmp_path, policies=("rl_star",), bootstrap=False)
     run(cfg, StubTrainer(), CountingLoader())

@@ -22,10 +22,12 @@ Layout of ``OUT``::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,8 @@ from tactinsert.evaluation import (
 
 STATE_FILE = "reproduce.json"
 STATE_VERSION = 1
+# s: how often a running step adds its wall time to the state (what a kill can lose of it)
+WALL_TICK_S = 60.0
 
 # Quick (``make demo``) budget: RL* only, its trainer's quick variant (``rl_star_quick``), compared with
 # its own untrained bootstrap on the training objects. Sized to finish within 15 minutes on
@@ -119,8 +123,6 @@ class State:
     """The reproduction's progress, saved atomically after every change."""
 
     def __init__(self, path: Path, settings: dict[str, Any]) -> None:
-        import threading
-
         self.path = path
         self.lock = threading.RLock()  # a background evaluation updates it beside the training
         if path.is_file():
@@ -154,12 +156,38 @@ class State:
             self.save()
 
     def add_wall(self, kind: str, name: str, seconds: float) -> None:
-        """Accumulate wall time per step over invocations (those stopped by Ctrl-C or SIGTERM
-        included; a process killed outright, SIGKILL, records nothing of its unfinished step)."""
+        """Accumulate wall time per step over invocations."""
         with self.lock:
             w = self.data.setdefault("wall_s", {}).setdefault(kind, {})
             w[name] = w.get(name, 0.0) + seconds
             self.save()
+
+    @contextlib.contextmanager
+    def timed(self, kind: str, name: str, every: float = WALL_TICK_S) -> Iterator[None]:
+        """Count the wall time of the step inside as it runs: every ``every`` seconds and at its
+        end, however it ends, so that an invocation stopped by Ctrl-C or SIGTERM counts whole
+        and one killed outright (SIGKILL, a session's end) loses at most ``every`` seconds."""
+        stop = threading.Event()
+        last = time.perf_counter()
+
+        def credit() -> None:
+            nonlocal last
+            now = time.perf_counter()
+            self.add_wall(kind, name, now - last)
+            last = now
+
+        def tick() -> None:
+            while not stop.wait(every):
+                credit()
+
+        ticker = threading.Thread(target=tick, name=f"wall {kind} {name}", daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            ticker.join()
+            credit()
 
     def mark_evaluated(self, name: str, info: dict[str, Any]) -> None:
         with self.lock:
@@ -232,13 +260,10 @@ def reproduce(
             return run
         resume = (run / "checkpoint.pt").is_file()
         log(f"[reproduce] {name}: {'resuming' if resume else 'training'} {config} into {run}")
-        t0 = time.perf_counter()
-        try:
+        with state.timed("train", name):  # interrupted invocations count too
             train_fn(
                 config, run, seed=cfg.seed, budget=budget, resume=resume, progress=cfg.progress
             )
-        finally:  # interrupted invocations count too
-            state.add_wall("train", name, time.perf_counter() - t0)
         from tactinsert.training import run_finished
 
         if not run_finished(run):  # the trainer took a Ctrl-C, saved and returned early
@@ -268,8 +293,7 @@ def reproduce(
         )
         policy, _, source = load_fn(spec)
         workers = 1 if background else cfg.workers
-        t0 = time.perf_counter()
-        try:
+        with state.timed("evaluate", row):
             res = evaluate(
                 policy,
                 ecfg,
@@ -281,8 +305,6 @@ def reproduce(
                 isolate=background,
                 cancel=cancel if background else None,
             )
-        finally:
-            state.add_wall("evaluate", row, time.perf_counter() - t0)
         res.write(edir)
         state.mark_evaluated(
             row,
@@ -293,7 +315,6 @@ def reproduce(
         return res
 
     # One background evaluation at a time, beside the foreground training (``cfg.overlap``).
-    import threading
     from concurrent.futures import Future, ThreadPoolExecutor
 
     executor = ThreadPoolExecutor(max_workers=1) if cfg.overlap else None
@@ -404,8 +425,8 @@ def wall_line(state: State) -> str:
     return (
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; "
         f"wall time: training {tr / 60:.1f} min, evaluation {ev / 60:.1f} min "
-        "(summed over every invocation, those stopped by Ctrl-C or SIGTERM included; "
-        "a killed one's unfinished step is not counted). "
+        "(summed over every invocation, interrupted ones included; one killed outright "
+        f"loses at most its last {WALL_TICK_S:.0f} s). "
         + software_line()
         + f" Physics: MuJoCo, {physics.cone} friction cone, step 1/{1 / physics.timestep:.0f} s."
     )
