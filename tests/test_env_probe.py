@@ -96,23 +96,58 @@ def test_probe_command_smoke(tmp_path: Path) -> None:
     out = tmp_path / "probe"
     args = ["probe", "--attempts", "20", "--objects", "cuboid,cylinder", "--kept-frames-only"]
     args += ["--save-features", "--grasp-tilt-deg", "0.5", "--grasp-x-offset-mm", "0"]
+    args += ["--net-epochs", "2", "--net-seed", "3"]
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     res = json.loads((out / "probe.json").read_text())
     # the grasp variations given on the command line, the others the env's defaults
     assert res["config"]["grasp"]["tilt"] == pytest.approx(math.radians(0.5))
     assert res["config"]["grasp"]["x_offset"] == 0.0
     assert res["config"]["grasp"]["height_offset"] == GraspVariation().height_offset
+    assert res["config"]["net"]["epochs"] == 2 and res["config"]["net"]["seed"] == 3
     for obj in ("cuboid", "cylinder"):
         for mode in probe.MODES:
-            assert set(res[obj][mode]) >= {"x", "y", "theta", "alpha"}
+            assert set(res[obj][mode]) >= {"x", "y", "theta", "alpha", "rbf", "net"}
+            assert set(res[obj][mode]["net"]) == {"x", "y", "theta"}
+    for mode in probe.MODES:  # one network per mode, mirror images where the mode has them
+        assert res["net"][mode]["mirrors"] == (mode in probe.MIRROR_KIND)
+        assert 1 <= res["net"][mode]["best_epoch"] <= 2
     sd = res["slip_detector"]
     assert (
         sd["true_blocked"] + sd["true_inserted"] + sd["false_blocked"] + sd["missed_blocked"] == 20
     )
-    assert "| cuboid | flow |" in (out / "probe.md").read_text()
+    md = (out / "probe.md").read_text()
+    assert "| cuboid | flow |" in md and "net R^2 x" in md
     data = np.load(out / "probe_features.npz")
     assert data["error"].shape == (20, 3)
     assert data["feat_markers"].shape == data["feat_flow"].shape == (20, 12 * 4 * 6 * 8)
+
+
+def test_probe_command_rejects_negative_net_epochs(tmp_path: Path, capsys) -> None:
+    from tactinsert.cli import main
+
+    args = ["probe", "--attempts", "40", "--net-epochs", "-1", "--out", str(tmp_path)]
+    assert main(args) != 0
+    assert "--net-epochs: expected >= 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "probe.json").exists()
+
+
+def test_the_probe_without_a_network_readout() -> None:
+    """``net=None`` (``--net-epochs 0``): the linear and kernel readouts only, and the table
+    without the network's columns."""
+    rng = np.random.default_rng(0)
+    n = 64
+    data = {f"feat_{m}": rng.standard_normal((n, 12 * 5)) for m in probe.MODES}
+    data.update(
+        error=rng.standard_normal((n, 3)),
+        object=np.arange(n) % 2,
+        unstable=np.zeros(n, bool),
+        blocked=np.zeros(n, bool),
+        blocked_truth=np.zeros(n, bool),
+    )
+    cfg = probe.ProbeConfig(objects=("cuboid", "cylinder"), net=None)
+    res = probe.fit_and_score(data, cfg)
+    assert "net" not in res and "net" not in res["cuboid"]["flow"]
+    assert "net R^2" not in probe.markdown(res)
 
 
 def test_probe_command_rejects_a_negative_grasp_range(tmp_path: Path, capsys) -> None:

@@ -9,7 +9,12 @@ Two more rows separate the physics from the sensing: ``markers`` fits the same r
 simulator's TRUE marker displacements (vs the reference frames of the grasp) pooled on the same
 6x8 cells as the flow, i.e. the flow without the tracker; ``truth`` fits it to the simulator's
 own in-grasp motion (slip and 6-DoF deflection at the 30 frame times): how much of the error the
-physics of one attempt reveals at all to a linear readout, the ceiling for the tactile modes.
+object's own motion in one attempt reveals to a linear readout, the ceiling of the tactile modes'
+linear readouts (not of the network's below: the flow also shows where and how the contact sits
+on the pad, and the truth row is trained without mirror images). A third readout, ``net`` (``probe_net``), is a small network on the same features laid out as
+frames and channels, trained on every object's training attempts together and with the cell's
+mirror images (flow, markers, F/T; not RGB, whose lighting is not symmetric), scored on the
+same held-out attempts of each object.
 Report the held-out R^2 per object, mode and axis, and how often the slip detector's blocked
 decision agrees with the simulator's truth.
 """
@@ -23,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from tactinsert import probe_net
+from tactinsert.agents import symmetry
 from tactinsert.robot import GraspVariation
 
 # markers: the simulator's TRUE marker displacements pooled like the flow (the sensor physics
@@ -34,6 +41,16 @@ OBS_MODES = ("flow", "rgb", "ft")
 # friction): the vertical shear that carries y must not be clipped (20 px did clip it).
 FLOW_FEATURE_CLIP = 40.0
 AXES = ("x", "y", "theta")
+# a feature vector of each mode as (frames or samples, *this): what the network readout sees
+FEATURE_LAYOUT = {
+    "flow": (4, 6, 8),  # the 24x32 flow pooled 4x4: (dx, dy) of sensor 0, then of sensor 1
+    "markers": (4, 6, 8),  # the same cells and channels (pooled_markers)
+    "rgb": (6, 12, 16),  # the 48x64 RGB of both sensors pooled 4x4
+    "ft": (5,),  # Fx, Fy, Fz, Tx, Ty
+    "truth": (7,),  # slip z, in-grasp x, y, z, rx, ry, rz
+}
+# the mirror images the network readout is trained with, per mode (agents.symmetry's kinds)
+MIRROR_KIND = {"flow": "flow", "markers": "flow", "ft": "ft"}
 
 
 def _training_objects() -> tuple[str, ...]:
@@ -58,6 +75,8 @@ class ProbeConfig:
     rbf_gamma_scales: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
     render_all_frames: bool = True  # False: render and track only the 12 kept frames (faster)
     grasp: GraspVariation = field(default_factory=GraspVariation)  # per-attempt grasp variations
+    # the network readout (None: the linear and kernel readouts only)
+    net: probe_net.NetConfig | None = field(default_factory=probe_net.NetConfig)
 
 
 def pooled_features(obs: np.ndarray, mode: str) -> np.ndarray:
@@ -308,12 +327,72 @@ def rbf_heldout(
     return _per_axis_heldout(rbf_fit, rbf_predict, grid, x, y, split)
 
 
-def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, Any]:
+def feature_layout(x: np.ndarray, mode: str) -> np.ndarray:
+    """Feature vectors (N, D) of ``mode`` as (N, frames or samples, *FEATURE_LAYOUT[mode])."""
+    layout = FEATURE_LAYOUT[mode]
+    per = int(np.prod(layout))
+    if x.ndim != 2 or x.shape[1] % per:
+        raise ValueError(f"probe: {mode} features of shape {x.shape} are not (N, k * {per})")
+    return x.reshape(len(x), -1, *layout)
+
+
+def net_heldout(
+    data: dict[str, np.ndarray],
+    mode: str,
+    object_splits: dict[str, Split],
+    cfg: ProbeConfig,
+    progress: bool = False,
+    mirrors: bool = True,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The network readout of ``mode``: one network trained on the fitting attempts of every
+    object in ``object_splits`` (early stopping on all their validation attempts; one object's
+    split alone: a network of that object), with the env's mirror images where the mode has
+    them (``mirrors``); returns its predictions on each object's test attempts and a summary."""
+    if cfg.net is None:
+        raise ValueError("probe: net_heldout needs cfg.net (the network readout's config)")
+    parts = list(object_splits.values())
+    fit = np.concatenate([s.fit for s in parts])
+    val = np.concatenate([s.val for s in parts])
+    test = np.concatenate([s.test for s in parts])
+    kind = MIRROR_KIND.get(mode) if mirrors else None
+    mask = symmetry.mask_of(cfg.env) if kind is not None else 0
+    obs = feature_layout(data[f"feat_{mode}"], mode)
+    if mode == "flow":
+        obs = np.clip(obs, -FLOW_FEATURE_CLIP, FLOW_FEATURE_CLIP)
+    pred, info = probe_net.fit_heldout(
+        obs,
+        data["error"],
+        fit,
+        val,
+        test,
+        cfg.net,
+        mirror_kind=kind if mask else None,
+        mirror_mask=mask,
+        label=mode,
+        progress=progress,
+    )
+    out, start = {}, 0
+    for obj, s in object_splits.items():
+        out[obj] = pred[start : start + len(s.test)]
+        start += len(s.test)
+    return out, info
+
+
+def fit_and_score(
+    data: dict[str, np.ndarray], cfg: ProbeConfig, progress: bool = False
+) -> dict[str, Any]:
     """Held-out R^2 per object, mode and axis of the linear and the kernel readout (their
-    hyperparameters picked per axis on a validation split of the train)."""
+    hyperparameters picked per axis on a validation split of the train), and of the network
+    readout (``cfg.net``; one per mode over all objects)."""
     y = data["error"]
     results: dict[str, Any] = {}
-    for obj, split in splits(data, cfg).items():
+    object_splits = splits(data, cfg)
+    nets = {}
+    if cfg.net is not None:
+        for m in MODES:
+            nets[m] = net_heldout(data, m, object_splits, cfg, progress=progress)
+            results.setdefault("net", {})[m] = nets[m][1]
+    for obj, split in object_splits.items():
         results[obj] = {"n_train": int(len(split.train)), "n_test": int(len(split.test))}
         for m in MODES:
             x = data[f"feat_{m}"]
@@ -329,6 +408,11 @@ def fit_and_score(data: dict[str, np.ndarray], cfg: ProbeConfig) -> dict[str, An
                     **{ax: float(s) for ax, s in zip(AXES, score_rbf, strict=True)},
                 },
             }
+            if m in nets:
+                score_net = r2(y[split.test], nets[m][0][obj])
+                results[obj][m]["net"] = {
+                    ax: float(s) for ax, s in zip(AXES, score_net, strict=True)
+                }
     b, t = data["blocked"], data["blocked_truth"]
     results["slip_detector"] = {
         "agreement": float((b == t).mean()) if len(b) else float("nan"),
@@ -358,7 +442,7 @@ def run_probe(cfg: ProbeConfig, progress: bool = False, features_out: Any = None
         from tactinsert import atomic_io
 
         atomic_io.write_with(features_out, lambda f: np.savez_compressed(f, **data))
-    res = fit_and_score(data, cfg)
+    res = fit_and_score(data, cfg, progress=progress)
     cfg_d = asdict(cfg)
     res["config"] = cfg_d
     res["collect_s"] = t1 - t0
@@ -369,20 +453,36 @@ def run_probe(cfg: ProbeConfig, progress: bool = False, features_out: Any = None
 def markdown(res: dict[str, Any]) -> str:
     """The R^2 table and the detector agreement as markdown."""
     objs = [k for k in res if isinstance(res[k], dict) and "n_test" in res[k]]
-    lines = [
-        "| object | mode | R^2 x | R^2 y | R^2 theta | RBF R^2 x | RBF R^2 y | RBF R^2 theta |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    has_net = any("net" in res[o][m] for o in objs for m in MODES)
+    head = "| object | mode | R^2 x | R^2 y | R^2 theta | RBF R^2 x | RBF R^2 y | RBF R^2 theta |"
+    rule = "|---|---|---|---|---|---|---|---|"
+    if has_net:
+        head += " net R^2 x | net R^2 y | net R^2 theta |"
+        rule += "---|---|---|"
+    lines = [head, rule]
+
+    def cells(k: dict[str, Any]) -> str:
+        return " | ".join(f"{k[a]:.3f}" if a in k else "-" for a in AXES)
+
     for o in objs:
         for m in MODES:
             s = res[o][m]
-            k = s.get("rbf", {})
-            rbf = " | ".join(f"{k[a]:.3f}" if a in k else "-" for a in AXES)
-            lines.append(f"| {o} | {m} | {s['x']:.3f} | {s['y']:.3f} | {s['theta']:.3f} | {rbf} |")
+            row = f"| {o} | {m} | {cells(s)} | {cells(s.get('rbf', {}))} |"
+            if has_net:
+                row += f" {cells(s.get('net', {}))} |"
+            lines.append(row)
     lines.append("")
     lines.append(
-        "R^2: linear ridge; RBF R^2: kernel ridge with a Gaussian kernel (nonlinear); both on "
-        "the same held-out attempts, hyperparameters picked per axis on a validation split."
+        "R^2: linear ridge; RBF R^2: kernel ridge with a Gaussian kernel (nonlinear); both per "
+        "object, on the same held-out attempts, hyperparameters picked per axis on a validation "
+        "split."
+        + (
+            " net R^2: a small network per mode trained on every object's training attempts "
+            "together, with the cell's mirror images (flow, markers, F/T), early-stopped on the "
+            "validation attempts, scored on the same held-out attempts."
+            if has_net
+            else ""
+        )
     )
     sd = res["slip_detector"]
     lines.append("")

@@ -14,9 +14,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="random attempts in the hole env; ridge from each observation mode to the true error",
         description="Collect random attempts (fresh grasp and uniform error each) in an environment "
         "over the training objects, fit a linear ridge and a Gaussian-kernel ridge per object and "
-        "observation mode (flow, rgb, ft) to the true error, and report held-out R^2 for x, y, "
-        "theta and the slip "
-        "detector's agreement with the simulator. Writes OUT/probe.json and OUT/probe.md.",
+        "observation mode (flow, rgb, ft) to the true error, and a small network per mode over "
+        "all objects (with the cell's mirror images), and report held-out R^2 for x, y, theta "
+        "and the slip detector's agreement with the simulator. Writes OUT/probe.json and "
+        "OUT/probe.md.",
     )
     p.add_argument("--attempts", type=int, default=2000, help="number of attempts (default 2000)")
     p.add_argument("--env", default="hole", help="environment (default hole)")
@@ -43,6 +44,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="range (+-) of the grasp's offset along the pads, mm (default: the env's, 1)",
     )
+    p.add_argument(
+        "--net-epochs",
+        type=int,
+        default=None,
+        help="epochs of the network readout (default: probe_net.NetConfig's, 120; 0: the linear "
+        "and kernel readouts only)",
+    )
+    p.add_argument(
+        "--net-seed", type=int, default=0, help="seed of the network readout (default 0)"
+    )
     p.add_argument("--out", type=Path, default=Path("runs/probe"), help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.add_argument(
@@ -56,6 +67,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tactinsert import atomic_io
     from tactinsert.probe import ProbeConfig, markdown, run_probe
+    from tactinsert.probe_net import NetConfig
     from tactinsert.robot import GraspVariation
 
     objs = tuple(o.strip() for o in args.objects.split(",") if o.strip())
@@ -63,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--attempts: expected at least 8 per object ({8 * len(objs)}), got {args.attempts}"
         )
+    if args.net_epochs is not None and args.net_epochs < 0:
+        raise ValueError(f"--net-epochs: expected >= 0, got {args.net_epochs}")
+    epochs = {} if args.net_epochs is None else {"epochs": args.net_epochs}
+    net = NetConfig(seed=args.net_seed, **epochs) if args.net_epochs != 0 else None
     grasp = {}
     for flag, name, value, unit in (
         ("--grasp-tilt-deg", "tilt", args.grasp_tilt_deg, math.radians(1.0)),
@@ -79,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         render_all_frames=not args.kept_frames_only,
         grasp=dataclasses.replace(GraspVariation(), **grasp),
+        net=net,
     )
     feats = args.out / "probe_features.npz" if args.save_features else None
     res = run_probe(cfg, progress=not args.no_progress, features_out=feats)
