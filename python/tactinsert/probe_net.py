@@ -20,7 +20,9 @@ the three standardised axes.
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -186,27 +188,34 @@ def fit_heldout(
         raise ValueError("probe_net: observations must be finite")
     if mirror_kind is not None:
         symmetry.check_obs_shape(tuple(obs.shape[1:]), mirror_kind)
-    threads_before = torch.get_num_threads()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    with _torch_threads(cfg.threads):
+        return _train(obs, error, (fit, val, test), cfg, mirror_kind, mirror_mask, label, progress)
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` (0: left as they are), restored afterwards."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
     try:
-        return _fit(obs, error, fit, val, test, cfg, mirror_kind, mirror_mask, label, progress)
+        yield
     finally:
-        torch.set_num_threads(threads_before)
+        torch.set_num_threads(before)
 
 
-def _fit(
+def _train(
     obs: np.ndarray,
     error: np.ndarray,
-    fit: np.ndarray,
-    val: np.ndarray,
-    test: np.ndarray,
+    split: tuple[np.ndarray, np.ndarray, np.ndarray],
     cfg: NetConfig,
     mirror_kind: str | None,
     mirror_mask: int,
     label: str,
     progress: bool,
 ) -> tuple[np.ndarray, dict[str, Any]]:
+    """``fit_heldout`` past its checks."""
+    fit, val, test = split
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
