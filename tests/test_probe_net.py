@@ -161,3 +161,28 @@ def test_the_readout_is_a_function_of_its_seed_whatever_torchs_threads() -> None
         assert np.array_equal(preds[0], preds[1])
     finally:
         torch.set_num_threads(before)
+
+
+def test_the_probes_net_readout_over_objects_and_per_object() -> None:
+    """``probe.net_heldout``: one network over every object's split (each object's test
+    predictions returned apart), or one object's alone; None for ``cfg.net`` is refused."""
+    rng = np.random.default_rng(5)
+    n = 240
+    e = _errors(n, rng)
+    data = {
+        "feat_flow": _field(e, rng).reshape(n, -1),
+        "error": e,
+        "object": np.arange(n) % 2,
+        "unstable": np.zeros(n, bool),
+    }
+    cfg = probe.ProbeConfig(objects=("cuboid", "cylinder"), net=probe_net.NetConfig(epochs=20))
+    splits = probe.splits(data, cfg)
+    preds, info = probe.net_heldout(data, "flow", splits, cfg)
+    assert info["mirrors"]
+    for obj, s in splits.items():
+        assert preds[obj].shape == (len(s.test), 3)
+        assert (probe.r2(e[s.test], preds[obj])[:2] > 0.9).all()
+    one, info = probe.net_heldout(data, "flow", {"cuboid": splits["cuboid"]}, cfg, mirrors=False)
+    assert set(one) == {"cuboid"} and not info["mirrors"]
+    with pytest.raises(ValueError, match="cfg.net"):
+        probe.net_heldout(data, "flow", splits, probe.ProbeConfig(net=None))

@@ -1,21 +1,22 @@
-"""The probe's learned readout: a small network from one whole observation to the error.
+"""The probe's learned readout: a small network from one attempt's features to the error.
 
-The ridge and kernel readouts of ``probe`` see pooled features of one object's few hundred
-attempts. This one sees the observation as it is (the 24x32 flow field of every kept frame, the
-RGB frames, the F/T stream), is trained on the training attempts of every object together (the
-physics of a rim contact is shared; the RL actor too is one network over all objects), and with
-the cell's mirror images (``agents.symmetry``: a reflected error gives the reflected flow and
-F/T, measured in the simulator), so that each training attempt counts up to four times. Early
-stopping on the validation attempts; scored on the probe's held-out test attempts of each
-object, which it never sees.
+The ridge and kernel readouts of ``probe`` map one object's few hundred attempts linearly (or
+through a Gaussian kernel) from a flat feature vector. This one reads the same features laid out
+as they were measured (``probe.feature_layout``: the flow's 6x8 cells of each kept frame, the
+pooled RGB frames, the F/T stream, ...) with a convolution, is trained on the training attempts
+of every object together (the physics of a rim contact is shared; the RL actor too is one
+network over all objects), and with the cell's mirror images (``agents.symmetry``: a reflected
+error gives the reflected flow and F/T, measured in the simulator), so that each training
+attempt counts up to four times. Early stopping on the validation attempts; scored on the
+probe's held-out test attempts of each object, which it never sees.
 
-Networks (``build``): an observation (F, C, H, W) has its frames stacked as channels: a 3x3
-convolution to 32 channels, stride-2 convolutions to 64 until the map is at most 6 rows high (a
-second 3x3 convolution if it already is), the map flattened (where on the pad the contact sits
-matters), dropout, a hidden layer of 128 and the output (x, y, theta). A stream (T, C) is
-flattened into the same head. Inputs are standardised per channel (one scale for the channel in
-every frame), targets per axis, on the fitting attempts; the loss is the mean squared error of
-the three standardised axes.
+The network (``ObservationNet``): an observation (F, C, H, W) has its frames stacked as
+channels: a 3x3 convolution to 32 channels, stride-2 convolutions to 64 until the map is at most
+6 rows high (a second 3x3 convolution if it already is), the map flattened (where on the pad the
+contact sits matters), dropout, a hidden layer of 128 and the output (x, y, theta). A stream
+(T, C) is flattened into the same head. Inputs are standardised per channel (one scale for the
+channel in every frame) and targets scaled per axis, on the fitting attempts; the loss is the
+mean squared error of the three scaled axes.
 """
 
 from __future__ import annotations
@@ -248,7 +249,7 @@ def _train(
             opt.step()
         val_r2 = _r2(error[val], _predict(net, obs[val]) * scale)
         score = float(val_r2[list(SELECT_AXES)].mean())
-        if score > best[0]:
+        if best[1] is None or score > best[0]:  # (a NaN score never replaces a kept epoch)
             state = {k: v.detach().clone() for k, v in net.state_dict().items()}
             best = (score, state, epoch + 1, val_r2)
         if progress and ((epoch + 1) % 20 == 0 or epoch + 1 == cfg.epochs):

@@ -11,7 +11,7 @@ from pathlib import Path
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "probe",
-        help="random attempts in the hole env; ridge from each observation mode to the true error",
+        help="random attempts in the hole env; ridge, kernel and network readouts of the error",
         description="Collect random attempts (fresh grasp and uniform error each) in an environment "
         "over the training objects, fit a linear ridge and a Gaussian-kernel ridge per object and "
         "observation mode (flow, rgb, ft) to the true error, and a small network per mode over "
