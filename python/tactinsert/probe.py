@@ -356,9 +356,7 @@ def net_heldout(
     test = np.concatenate([s.test for s in parts])
     kind = MIRROR_KIND.get(mode) if mirrors else None
     mask = symmetry.mask_of(cfg.env) if kind is not None else 0
-    obs = feature_layout(data[f"feat_{mode}"], mode)
-    if mode == "flow":
-        obs = np.clip(obs, -FLOW_FEATURE_CLIP, FLOW_FEATURE_CLIP)
+    obs = feature_layout(data[f"feat_{mode}"], mode)  # (the flow clipped by pooled_features)
     pred, info = probe_net.fit_heldout(
         obs,
         data["error"],
