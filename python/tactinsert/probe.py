@@ -11,10 +11,11 @@ simulator's TRUE marker displacements (vs the reference frames of the grasp) poo
 own in-grasp motion (slip and 6-DoF deflection at the 30 frame times): how much of the error the
 object's own motion in one attempt reveals to a linear readout, the ceiling of the tactile modes'
 linear readouts (not of the network's below: the flow also shows where and how the contact sits
-on the pad, and the truth row is trained without mirror images). A third readout, ``net`` (``probe_net``), is a small network on the same features laid out as
-frames and channels, trained on every object's training attempts together and with the cell's
-mirror images (flow, markers, F/T; not RGB, whose lighting is not symmetric), scored on the
-same held-out attempts of each object.
+on the pad, and the truth row is trained without mirror images). A third readout, ``net``
+(``probe_net``), is a small network on the same features laid out as frames and channels,
+trained on every object's training attempts together and with the cell's mirror images (flow,
+markers, F/T; not RGB, whose lighting is not symmetric), scored on the same held-out attempts of
+each object.
 Report the held-out R^2 per object, mode and axis, and how often the slip detector's blocked
 decision agrees with the simulator's truth.
 """
