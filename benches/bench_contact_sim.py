@@ -261,15 +261,13 @@ def env_render_cpu(attempts: int) -> dict[str, float]:
 
     GelSlimSim.render_and_track = timed  # type: ignore[method-assign]
     try:
-        env = InsertionEnv(env="hole", obs_mode="flow")
+        env = InsertionEnv(env="hole", obs_mode="flow", inserted_start="report")
         rng = np.random.default_rng(0)
-        env.reset(seed=0)
+        done = env.reset(seed=0)[1]["done_at_reset"]
         calls.clear()
-        done = False
         for _ in range(attempts):
             if done:
-                env.reset()
-                done = False
+                done = env.reset()[1]["done_at_reset"]
             else:
                 _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
                 done = term or trunc

@@ -51,22 +51,21 @@ def run(
         obs_mode=mode,
         render_all_frames=not kept_only,
         decide_by="truth" if truth else "detector",
+        inserted_start="report",  # a reset's attempt is timed whether it inserts or not
     )
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)  # compiles the first model, builds the trackers
     for o in env.config.objects:  # warm the model cache: compile time is not step time
-        env.reset(seed=seed, options={"object": o})
+        done = env.reset(seed=seed, options={"object": o})[1]["done_at_reset"]
     phys, rend, trk, start, total = [], [], [], [], []
     c_start = time.process_time()
-    done = False
     n = 0  # attempts made (a reset makes one; a step beyond the bounds makes none)
     t_start = time.perf_counter()
     while n < attempts:
         before = env.last_attempt
         t0 = time.perf_counter()
         if done:
-            env.reset()
-            done = False
+            done = env.reset()[1]["done_at_reset"]
         else:
             _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
             done = term or trunc

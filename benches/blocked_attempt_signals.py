@@ -64,7 +64,14 @@ def main() -> None:
         "   Fx N   Fy N   Fz N   Tx N m  Ty N m"
     )
     for obj in args.objects.split(","):
-        env = InsertionEnv(env="hole", objects=(obj,), obs_mode="ft", grasp=grasp, physics=physics)
+        env = InsertionEnv(
+            env="hole",
+            objects=(obj,),
+            obs_mode="ft",
+            grasp=grasp,
+            physics=physics,
+            inserted_start="report",  # the attempt at each error, inserted or not
+        )
         for ex, ey, et in errors:
             err = [ex * 1e-3, ey * 1e-3, math.radians(et)]
             _, info = env.reset(seed=args.seed, options={"object": obj, "error": err})

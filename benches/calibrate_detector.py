@@ -30,7 +30,10 @@ def collect(attempts: int, seed: int) -> dict[str, np.ndarray]:
     from tactinsert.env import InsertionEnv
     from tactinsert.objects import TRAINING_OBJECTS
 
-    env = InsertionEnv(env="hole", objects=tuple(TRAINING_OBJECTS), obs_mode="flow")
+    # every attempt is a first attempt, inserted or not
+    env = InsertionEnv(
+        env="hole", objects=tuple(TRAINING_OBJECTS), obs_mode="flow", inserted_start="report"
+    )
     keys = ("deviating", "mean_shift", "contact_shift")
     out: dict[str, list] = {k: [] for k in (*keys, "n_markers", "spacing", "frame_times")}
     out.update(truth_blocked=[], object=[], error=[], slip_z=[])

@@ -43,7 +43,10 @@ def main() -> None:
     out = {}
     for hz in (int(h) for h in args.timesteps.split(",")):
         ph = dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / hz)
-        env = InsertionEnv(env="hole", objects=args.object, obs_mode="ft", physics=ph)
+        # every attempt is a first attempt, inserted or not
+        env = InsertionEnv(
+            env="hole", objects=args.object, obs_mode="ft", physics=ph, inserted_start="report"
+        )
         bounce, physics_s, inserted = [], 0.0, 0
         for seed in range(300, 300 + args.seeds):
             _, info = env.reset(seed=seed)

@@ -40,7 +40,11 @@ def main() -> None:
         raise SystemExit(f"policies: expected one observation mode for all, got shapes {shapes}")
     obs_mode = by_shape[shapes.pop()]
     env = InsertionEnv(
-        env="hole", objects=tuple(TRAINING_OBJECTS), obs_mode=obs_mode, xy_range=0.005
+        env="hole",
+        objects=tuple(TRAINING_OBJECTS),
+        obs_mode=obs_mode,
+        xy_range=0.005,
+        inserted_start="report",  # first attempts; the inserted ones are left out below
     )
     obs, errs = [], []
     for i in range(args.attempts):

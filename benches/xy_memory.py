@@ -107,6 +107,7 @@ def fit_slope(path: str, n: int, objects: tuple[str, ...], xy_range: float) -> d
         xy_range=xy_range,
         theta_range=math.radians(10),
         seed=123,
+        inserted_start="report",  # first attempts; the inserted ones are left out below
         disable_env_checker=True,
     )
     rng = np.random.default_rng(7)

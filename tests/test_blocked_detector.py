@@ -66,23 +66,58 @@ def test_contact_shift_is_a_percentile_of_the_tracked_row_shifts() -> None:
     assert not det.frame_evidence(none, shift, [200, 100], [30.0, 20.0]).any()
 
 
+def _evidence_by_hand(det: BlockedDetector, rd) -> list[bool]:
+    """Each frame's block evidence from a reading's fields, by the rule the detector documents:
+    on either sensor, deviating markers >= deviating_fraction of its markers, or |mean row
+    shift| >= vertical_shift_spacings spacings, or the contact shift >= contact_shift_spacings
+    spacings."""
+    out = []
+    for f in range(len(rd.deviating)):
+        hit = False
+        for s in range(len(rd.n_markers)):
+            sp = float(rd.marker_spacing[s])
+            hit |= float(rd.deviating[f][s]) >= det.deviating_fraction * float(rd.n_markers[s])
+            hit |= abs(float(rd.mean_shift[f][s][1])) >= det.vertical_shift_spacings * sp
+            hit |= float(rd.contact_shift[f][s]) >= det.contact_shift_spacings * sp
+        out.append(hit)
+    return out
+
+
+def _longest_run_s(evidence: list[bool], times: np.ndarray) -> float:
+    """The longest time the evidence holds in a row: a frame counts until the next one, the
+    last one for the median frame interval."""
+    t = [float(x) for x in times]
+    gaps = [b - a for a, b in zip(t, t[1:], strict=False)]
+    gaps.append(float(np.median(gaps)))
+    best = run = 0.0
+    for e, g in zip(evidence, gaps, strict=True):
+        run = run + g if e else 0.0
+        best = max(best, run)
+    return best
+
+
 def test_a_reading_carries_what_redecides_it() -> None:
     """A reading keeps the evidence, marker counts and spacings its decision was made from, so
-    that another detector setting can be scored on recorded attempts (benches/calibrate_detector)."""
-    pytest.importorskip("tactinsert.sensor_model")
+    that another detector setting can be scored on recorded attempts (benches/calibrate_detector):
+    its evidence and decision follow from them by the detector's documented rule, computed here."""
     from tactinsert.env import InsertionEnv
 
-    env = InsertionEnv(env="hole", objects=("cuboid",), obs_mode="flow")
+    # the centred start inserts at once: reported, not redrawn
+    env = InsertionEnv(env="hole", objects=("cuboid",), obs_mode="flow", inserted_start="report")
+    det = env.sensor.detector
+    decisions = []
     for err in ([0.005, 0.0, 0.0], [0.0, 0.0, 0.0]):
         env.reset(seed=3, options={"object": "cuboid", "error": err})
         res = env.last_attempt
         rd = res.reading
         assert rd.n_markers.shape == rd.marker_spacing.shape == (2,)
         assert (rd.n_markers > 100).all() and (rd.marker_spacing > 10).all()
-        det = env.sensor.detector
-        ev = det.frame_evidence(
-            rd.deviating, rd.mean_shift, rd.n_markers, rd.marker_spacing, rd.contact_shift
-        )
-        np.testing.assert_array_equal(ev, rd.blocked_frames)
-        assert det.decide(ev, res.record.frame_times) == rd.blocked
-    assert rd.blocked is False  # the centred attempt went in
+        ev = _evidence_by_hand(det, rd)
+        assert rd.blocked_frames.tolist() == ev
+        run = _longest_run_s(ev, res.record.frame_times)
+        assert abs(run - det.persist_s) > 1e-6  # not on the threshold: the decision is clear
+        assert rd.blocked == (run >= det.persist_s)
+        decisions.append(rd.blocked)
+    env.close()
+    # the 5 mm offset is blocked on the hole's edge; the centred attempt went in
+    assert decisions == [True, False]

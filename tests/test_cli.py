@@ -5,16 +5,15 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from tactinsert import __version__, _native
 from tactinsert.cli import main
 
 
 def test_version_flag(capsys):
-    try:
-        main(["--version"])
-    except SystemExit as exc:
-        assert exc.code == 0
-    assert __version__ in capsys.readouterr().out
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"tactinsert {__version__}"
 
 
 def test_info_prints_native_versions_and_threads(capsys):
@@ -41,8 +40,6 @@ def test_console_entry_point_runs():
 def test_sigterm_is_handled_as_ctrl_c_and_the_handler_is_restored():
     import os
     import signal
-
-    import pytest
 
     from tactinsert.cli import sigterm_as_ctrl_c
 
@@ -71,7 +68,6 @@ def test_sigterm_is_handled_as_ctrl_c_and_the_handler_is_restored():
 def test_sigterm_of_a_running_command_exits_130_after_its_finally_blocks(tmp_path):
     import signal
     import textwrap
-    import time
 
     marker = tmp_path / "finally_ran"
     script = textwrap.dedent(
@@ -97,8 +93,8 @@ def test_sigterm_of_a_running_command_exits_130_after_its_finally_blocks(tmp_pat
     proc = subprocess.Popen(
         [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
+    # "ready" is printed inside the try block, with the SIGTERM handler already in place
     assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
-    time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err

@@ -176,9 +176,14 @@ def test_batch_acquisition_into_a_preallocated_array(sim: GelSlimSim) -> None:
     assert acq.markers.shape == (f, p, sim.n_markers, 2) and acq.markers.dtype == np.float32
     assert acq.contact.all() and acq.slip.shape == (f, p) and acq.depth is None
     one = sim.render("ellipse", poses[3:4, 1:2], g[1:2], fields=True)
-    np.testing.assert_array_equal(one.markers[0, 0], acq.markers[3, 1])
+    # One frame against the same frame of a batch: marker pixels <= 640 in float32 from float64
+    # geometry, atol = 4 ulps at 640 px = 4 * 640 * eps32.
+    np.testing.assert_allclose(
+        one.markers[0, 0], acq.markers[3, 1], rtol=0, atol=4 * 640 * np.finfo(np.float32).eps
+    )
     np.testing.assert_array_equal(one.depth[0, 0] > 0, one.contact_mask[0, 0])
     serial = sim.render("ellipse", poses, g, parallel=False, noise_key=acq.meta["noise_key"])
+    # The same per-frame kernel, on one thread or several: exact.
     np.testing.assert_array_equal(serial.rgb, acq.rgb)
 
 

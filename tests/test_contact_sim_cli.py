@@ -77,7 +77,7 @@ def test_render_default_pose_and_bad_input(
     assert "charger: contact area" in capsys.readouterr().out
     assert cli.main(["render", "--object", "teapot", "--out", str(tmp_path)]) == 1
     assert "valid names" in capsys.readouterr().err
-    assert cli.main(["render", "--pose=1,2,3", "--out", str(tmp_path)]) == 1
+    assert cli.main(["render", "--pose=1,2,3", "--out", str(tmp_path)]) == 2
     assert "--pose" in capsys.readouterr().err
 
 

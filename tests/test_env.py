@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -17,7 +18,7 @@ from gymnasium.utils.env_checker import check_env
 
 import tactinsert  # noqa: F401  (registers tactinsert/Insertion-v0)
 from tactinsert import objects, scenes
-from tactinsert.env import ACTION_SCALE, InsertionEnv
+from tactinsert.env import ACTION_SCALE, InsertedAtReset, InsertionEnv
 from tactinsert.robot import GraspVariation
 
 CHEAP = {"obs_mode": "ft", "decide_by": "truth"}
@@ -27,7 +28,9 @@ CHEAP = {"obs_mode": "ft", "decide_by": "truth"}
 def test_check_env_every_object_ft_truth(env_name: str) -> None:
     for obj in objects.ALL_OBJECTS:
         env = InsertionEnv(env=env_name, objects=obj, **CHEAP)
-        check_env(env, skip_render_check=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # Gymnasium's checker passes without a warning
+            check_env(env, skip_render_check=True)
         obs, info = env.reset(seed=3)
         assert env.observation_space.contains(obs)
         assert info["object"] == obj and info["env"] == env_name
@@ -39,6 +42,7 @@ def test_registered_and_made_with_kwargs() -> None:
     assert obs.shape == (32, 5) and obs.dtype == np.float32
     assert info["env"] == "u_wall" and info["attempts"] == 1
     assert env.action_space.shape == (3,)
+    assert env.spec.max_episode_steps == 15
     env.close()
 
 
@@ -46,7 +50,9 @@ NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, t
 
 
 def _hole(**kw: object) -> InsertionEnv:
-    """Hole + cuboid with a centred grasp: the object turns about its own axis (hand maths)."""
+    """Hole + cuboid with a centred grasp: the object turns about its own axis (hand maths).
+    Scripted starts may insert at reset: they are reported (``inserted_start="report"``)."""
+    kw = {"inserted_start": "report", **kw}
     return InsertionEnv(env="hole", objects="cuboid", grasp=NO_NOISE, **CHEAP, **kw)
 
 
@@ -109,13 +115,16 @@ def test_step_before_the_first_reset_says_so() -> None:
         env.step(np.zeros(3))
 
 
-def test_success_at_reset_ends_the_episode() -> None:
+def test_success_at_reset_is_reported_and_the_episode_takes_no_step() -> None:
     env = _hole()
-    obs0, info = env.reset(seed=0, options={"error": (0.0, 0.0, 0.0)})
+    _, info = env.reset(seed=0, options={"error": (0.0, 0.0, 0.0)})
     assert info["success"] and info["done_at_reset"] and info["attempts"] == 1
-    obs, r, term, trunc, info = env.step(np.array([0.5, 0.5, 0.5]))
-    assert term and not trunc and r == 0.0 and info["attempts"] == 1
-    assert np.array_equal(obs, obs0)
+    assert info["inserted_starts"] == 0
+    with pytest.raises(RuntimeError, match="ended at reset"):
+        env.step(np.array([0.5, 0.5, 0.5]))
+    # the default mode cannot draw a given error again
+    with pytest.raises(InsertedAtReset, match="inserted_start='report'"):
+        _hole(inserted_start="redraw").reset(seed=0, options={"error": (0.0, 0.0, 0.0)})
 
 
 def test_actions_nan_rejected_out_of_range_clipped() -> None:
@@ -143,7 +152,9 @@ def test_reset_samples_in_the_ranges_and_is_reproducible() -> None:
 
 
 def test_options_switch_env_and_object_without_recompiling() -> None:
-    env = InsertionEnv(env="line_wall", objects=objects.TRAINING_OBJECTS, **CHEAP)
+    env = InsertionEnv(
+        env="line_wall", objects=objects.TRAINING_OBJECTS, inserted_start="report", **CHEAP
+    )
     for e in scenes.ENVIRONMENTS:
         for o in ("cuboid", "cylinder"):
             _, info = env.reset(seed=1, options={"env": e, "object": o, "error": (0.0, 0.0, 0.0)})
@@ -157,12 +168,16 @@ def test_options_switch_env_and_object_without_recompiling() -> None:
 def test_unstable_physics_ends_the_episode_with_a_flag() -> None:
     # a stiff grasp at a 50 ms step blows up at the first contact (blocked at 5 mm)
     ph = dataclasses.replace(scenes.GraspPhysics(), timestep=0.05, k_normal=8e6, k_shear=3e6)
-    env = InsertionEnv(env="hole", objects="cuboid", physics=ph, **CHEAP)
+    env = InsertionEnv(env="hole", objects="cuboid", physics=ph, inserted_start="report", **CHEAP)
     obs, info = env.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
-    assert info["unstable"] and not info["success"]
+    assert info["unstable"] and not info["success"] and info["done_at_reset"]
     assert np.isfinite(obs).all() and not obs.any()
-    _, r, term, _, _ = env.step(np.zeros(3))
-    assert term and r == 0.0
+    with pytest.raises(RuntimeError, match="ended at reset"):
+        env.step(np.zeros(3))
+    # the default mode cannot draw a given error again, and says so
+    redraw = InsertionEnv(env="hole", objects="cuboid", physics=ph, **CHEAP)
+    with pytest.raises(InsertedAtReset, match="blew up"):
+        redraw.reset(seed=0, options={"error": (0.005, 0.0, 0.0)})
 
 
 def test_ft_observation_reads_the_contact() -> None:
@@ -219,12 +234,13 @@ def _shear_bounce_mm(env: InsertionEnv, seed: int) -> float:
 def test_blocked_cuboid_does_not_bounce_on_the_hole_corner() -> None:
     """Seeds 360-379 (cuboid, grasp varied): at a 1/240 s step the blocked object bounces on the
     hole's edge (contacts lost and regained between steps) and the gel shear goes up and down,
-    by more than 1 mm in 3 of the 20 (in 12 with the pyramidal cone of sessions 1-12); at the
+    by more than 1 mm in 3 of the 20 (in 12 with the pyramidal friction cone); at the
     default step it ramps to the friction limit and stays, but for a stick-slip ripple (one
     attempt of 1.1 mm, the rest under 0.5 mm; a quarter of the coarse step's summed excursion)."""
     coarse = dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 240.0)
-    bouncing = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft", physics=coarse)
-    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft")
+    kw = {"env": "hole", "objects": "cuboid", "obs_mode": "ft", "inserted_start": "report"}
+    bouncing = InsertionEnv(physics=coarse, **kw)
+    env = InsertionEnv(**kw)
     seeds = range(360, 380)
     rough = np.array([_shear_bounce_mm(bouncing, s) for s in seeds])
     fine = np.array([_shear_bounce_mm(env, s) for s in seeds])

@@ -90,7 +90,6 @@ def test_pooled_features_shapes() -> None:
 
 
 def test_probe_command_smoke(tmp_path: Path) -> None:
-    pytest.importorskip("tactinsert.sensor_model")
     from tactinsert.cli import main
 
     out = tmp_path / "probe"

@@ -23,15 +23,19 @@ from tactinsert.env import FLOW_GRID, InsertionEnv
 from tactinsert.robot import GraspVariation
 from tactinsert.sensors import ReplaySensor, TrackingPath
 
-pytest.importorskip("tactinsert.sensor_model")
-
 NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
 
 
 @pytest.fixture(scope="module")
 def flow_env() -> InsertionEnv:
+    """Given starts that insert at once are reported (``info["done_at_reset"]``), not refused."""
     return InsertionEnv(
-        env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False, keep_rgb="all"
+        env="hole",
+        obs_mode="flow",
+        grasp=NO_NOISE,
+        render_all_frames=False,
+        keep_rgb="all",
+        inserted_start="report",
     )
 
 
@@ -213,6 +217,8 @@ def test_replay_sensor_reproduces_the_simulated_flow(
     )
     replay.start()
     r2 = replay.read()
+    # the same tracker on the same lossless frames, read back in one chunk instead of the env's
+    # own pass; the flow is float32 px of at most ~20 px: atol 1e-4 = 40 eps32 of that
     assert np.allclose(r2.flow, reading.flow, atol=1e-4)
     assert np.array_equal(r2.slip, reading.slip)
 

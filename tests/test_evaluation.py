@@ -20,9 +20,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from tactinsert import evaluation as ev
-from tactinsert import paper
+from tactinsert import objects, paper
+from tactinsert.agents import policy_payload
 from tactinsert.baselines import OraclePolicy, RandomPolicy, ZeroPolicy, make_scripted
 
 SCALE = np.array([0.004, 0.004, math.radians(8.0)])
@@ -268,6 +270,8 @@ def test_gripper_frame_oracle_corrects_in_one_move_where_the_target_frame_one_do
     for g, b in zip(good.trials, bad.trials, strict=True):
         if g.attempts == 2 and b.attempts == 2:
             want = np.hypot(*((_rot(g.theta0) - np.eye(2)) @ [g.x0, g.y0]))
+            # the oracle's move goes through a float32 action (rel eps32 / 2 per component)
+            # before the float64 rotation: rel 1e-6 = 8 eps32
             assert np.hypot(b.x_final, b.y_final) == pytest.approx(want, rel=1e-6)
 
 
@@ -350,12 +354,9 @@ def test_random_policy_is_reseeded_per_trial():
     assert np.all(np.abs(a) <= 1)
 
 
-TEX = Path(__file__).resolve().parents[2] / "shared" / "reference" / "tactile-rl-insertion.tex"
-
-
-def _tex_table() -> list[tuple[list[float], list[float]]]:
+def _tex_table(tex: Path) -> list[tuple[list[float], list[float]]]:
     """(success %, attempts) rows of Table I parsed from the paper's LaTeX source."""
-    text = TEX.read_text()
+    text = tex.read_text()
     body = text[text.index("\\label{tab:result}") : text.index("\\end{tabular}")]
     succ, att = [], []
     for line in body.splitlines():
@@ -367,10 +368,8 @@ def _tex_table() -> list[tuple[list[float], list[float]]]:
     return list(zip(succ, att, strict=True))
 
 
-def test_paper_table_matches_the_tex_and_objects_module():
-    if not TEX.is_file():
-        pytest.skip(f"paper source not found at {TEX}")
-    rows = _tex_table()
+def test_paper_table_matches_the_tex_and_objects_module(paper_tex: Path):
+    rows = _tex_table(paper_tex)
     order = [*paper.POLICIES, "rl_srl"]
     assert len(rows) == len(order)
     for name, (succ, att) in zip(order, rows, strict=True):
@@ -382,15 +381,12 @@ def test_paper_table_matches_the_tex_and_objects_module():
     assert paper.paper_mean_success("rl_star", paper.TRAINING_OBJECTS) == pytest.approx(95.45)
     assert paper.paper_mean_success("rl_star", paper.NOVEL_OBJECTS) == pytest.approx(86.1)
     assert t["sl"]["charger"].success == 42.46 and t["rl_ft"]["cylinder"].attempts == 1.82
-    objects = pytest.importorskip("tactinsert.objects")
     assert paper.TRAINING_OBJECTS == tuple(objects.TRAINING_OBJECTS)
     assert paper.NOVEL_OBJECTS == tuple(objects.NOVEL_OBJECTS)
 
 
 def _write_tiny_flow_checkpoint(path, **meta):
     """A small random flow actor (seed 0) in the agents' real checkpoint format."""
-    torch = pytest.importorskip("torch")
-    agents = pytest.importorskip("tactinsert.agents")
     from tactinsert.agents.networks import ActorSpec, build_actor
 
     torch.manual_seed(0)
@@ -402,7 +398,7 @@ def _write_tiny_flow_checkpoint(path, **meta):
         lstm_layers=1,
         mlp_hidden=(16, 16),
     )
-    torch.save(agents.policy_payload(build_actor(spec), spec, obs_mode="flow", **meta), path)
+    torch.save(policy_payload(build_actor(spec), spec, obs_mode="flow", **meta), path)
 
 
 def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
@@ -449,40 +445,59 @@ def test_paired_comparison_pairs_crn_trials_and_rejects_mismatched_ones():
         ev.paired_comparison(good.trials, other.trials)
 
 
-def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path):
+# Larger errors than the protocol's, so that the trials need moves (seed 0: 6, 10, 1 attempts).
+SIM_CFG = ev.EvalConfig(objects=("cuboid",), trials=3, seed=0, xy_range=0.008, theta_range=0.2)
+
+
+@pytest.fixture(scope="module")
+def sim_oracle():
+    """The real simulator's env for ``SIM_CFG`` and the oracle's evaluation on it."""
+    env = ev.make_env("flow", SIM_CFG)
+    orc = ev.evaluate(OraclePolicy(), SIM_CFG, env_factory=lambda m, c: env, progress=False)
+    yield env, orc
+    env.close()
+
+
+def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path, sim_oracle):
     """Against the real simulator (a few attempts): a checkpoint evaluated twice with one seed
-    gives identical trials, and the oracle (true error, gripper frame) inserts every trial."""
-    pytest.importorskip("tactinsert.env")
-    # Larger errors than the protocol's, so that the trials need moves (seed 0: 6, 10, 1 attempts).
-    cfg = ev.EvalConfig(objects=("cuboid",), trials=3, seed=0, xy_range=0.008, theta_range=0.2)
-    try:
-        env = ev.make_env("flow", cfg)
-    except ImportError as exc:  # a part of the simulator not built here
-        pytest.skip(f"simulator unavailable: {exc}")
+    gives identical trials, and the oracle (true error, gripper frame) decides success in every
+    trial, the simulator confirming each trial it had to move in."""
+    env, orc = sim_oracle
     _write_tiny_flow_checkpoint(tmp_path / "policy.pt")
     runs = []
     for _ in range(2):
         pol, name, _ = ev.load_any(tmp_path)
-        res = ev.evaluate(pol, cfg, name=name, env_factory=lambda m, c: env, progress=False)
+        res = ev.evaluate(pol, SIM_CFG, name=name, env_factory=lambda m, c: env, progress=False)
         runs.append(res.trials)
     assert runs[0] == runs[1]
     assert any(t.attempts > 1 for t in runs[0])  # the trials exercised the step loop
-    orc = ev.evaluate(OraclePolicy(), cfg, env_factory=lambda m, c: env, progress=False)
     assert all(t.success for t in orc.trials)
     assert max(t.attempts for t in orc.trials) <= 3
-    # The simulator's truth rides along. Every trial the oracle had to move in really went in;
-    # trial 0's first-attempt "success" (x -6.3 mm, theta 6.6 deg) is a slip-detector miss: the
-    # tilted cuboid went 2.4 mm down into the hole's edge (4 mm counts) and touched only in the
-    # last 0.17 s of the press, less than the detector's 0.2 s of persistent evidence.
+    # The simulator's truth rides along: the oracle moves to the true error, so a trial it had
+    # to move in went in.
     assert all(t.inserted_truth is not None for t in orc.trials)
-    assert all(t.inserted_truth for t in orc.trials if t.attempts > 1)
-    assert [t.inserted_truth for t in orc.trials] == [False, True, True]
-    assert orc.objects[0].confirmed == 2
+    moved = [t for t in orc.trials if t.attempts > 1]
+    assert moved and all(t.inserted_truth for t in moved)
     assert "Successes that the simulator confirms" in ev.markdown_table([orc])
     # Common random numbers: the first attempt (in reset) came out the same for both policies.
     assert [t.attempts == 1 and t.success for t in orc.trials] == [
         t.attempts == 1 and t.success for t in runs[0]
     ]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="slip-detector miss: trial 0's first attempt (x -6.3 mm, theta 6.6 deg) is decided a "
+    "success, but the tilted cuboid only went 2.4 mm into the hole's edge (4 mm counts) and "
+    "touched in the last 0.17 s of the press, less than the detector's 0.2 s of persistent "
+    "evidence",
+)
+def test_real_env_every_oracle_success_is_a_true_insertion(sim_oracle):
+    """The oracle knows the error, so each of its trials ends truly inserted, and each success
+    the detector decides is one the simulator confirms."""
+    _, orc = sim_oracle
+    assert [t.inserted_truth for t in orc.trials] == [True] * len(orc.trials)
+    assert orc.objects[0].confirmed == orc.objects[0].successes
 
 
 def test_workers_give_the_same_table_for_any_n():
@@ -579,7 +594,6 @@ def test_truth_column_is_optional_and_round_trips(tmp_path):
 def test_real_env_workers_give_the_serial_trials(tmp_path):
     """The simulator in two worker processes (one trial per chunk, so no worker reuses the
     serial loop's env history) gives the serial loop's trials exactly."""
-    pytest.importorskip("tactinsert.env")
     cfg = ev.EvalConfig(
         objects=("cuboid", "cylinder"),
         trials=2,
@@ -597,7 +611,6 @@ def test_real_env_workers_give_the_serial_trials(tmp_path):
 
 
 def test_make_env_truncates_at_the_protocols_max_attempts_and_refuses_its_own_kwargs():
-    pytest.importorskip("tactinsert.env")
     from tactinsert.reward import RewardConfig
 
     for n in (4, 20):

@@ -103,7 +103,11 @@ def test_acquisition_matches_single_tracking(tracker: MarkerTracker, lattice: np
     out = track_acquisition(acq, [tracker, tr1])
     single = tracker.track(frames)
     assert len(out) == 2
-    np.testing.assert_array_equal(out[0].positions, single.positions)
+    # Batch (sensors on their own threads) against a single call: positions <= 640 px in
+    # float32 after 5 mean-shift iterations, atol = 8 ulps at 640 px = 8 * 640 * eps32.
+    np.testing.assert_allclose(
+        out[0].positions, single.positions, rtol=0, atol=8 * 640 * np.finfo(np.float32).eps
+    )
     # The mirrored sensor sees the x motion reversed.
     assert out[1].mean_shift[-1, 0] == pytest.approx(-1.5, abs=0.05)
     obs = flow_to_observation(out, subsample_indices(6, 3))
@@ -322,7 +326,13 @@ def test_noise_and_non_contiguous_input(tracker: MarkerTracker):
 def test_synth_argument_errors():
     with pytest.raises(ValueError, match="positions.*finite"):
         _native.synth_frame(np.array([[np.nan, 1.0]]))
-    with pytest.raises(ValueError, match="positions.*\\(N, 2\\)"):
+    with pytest.raises(ValueError, match=r"positions: expected shape \(any, 2\), got \(3, 3\)"):
         _native.synth_frame(np.zeros((3, 3)))
-    with pytest.raises(ValueError, match="width, height"):
+    with pytest.raises(ValueError, match=r"width: expected an integer in \[16, 4096\], got 8"):
         _native.synth_lattice(8, 8)
+    with pytest.raises(
+        ValueError, match=r"seed: expected an integer in \[0, 18446744073709551615\]"
+    ):
+        _native.synth_frame(np.zeros((1, 2)), seed=-1)
+    with pytest.raises(TypeError, match="seed: expected an integer .*, got float 1.5"):
+        _native.synth_frame(np.zeros((1, 2)), seed=1.5)

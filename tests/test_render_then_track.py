@@ -96,6 +96,8 @@ def test_render_and_track_is_render_then_track_bit_for_bit(setup, parallel: bool
     )
     got = tracking.track_results(native)
     assert acq.rgb.shape == (3, 2, *batch.rgb.shape[2:])
+    # Bit for bit: the fused loop runs the render and track kernels of render + track_acquisition
+    # on each frame, the same code twice in one process.
     assert np.array_equal(acq.rgb, batch.rgb[keep])
     for j, k in enumerate(keep):  # the block averages are OpenCV's INTER_AREA resize
         for p in range(2):

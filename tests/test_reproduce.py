@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -172,18 +175,51 @@ def test_a_gracefully_stopped_training_stops_the_reproduction_and_resumes(tmp_pa
     assert t2.calls == [("rl_ft", True, None)] and l2.loaded == ["rl_ft"]
 
 
-def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path):
+class FakeClock:
+    """``time`` for ``tactinsert.reproduce``: ``perf_counter`` reads ``now``, which only the
+    test moves, so that the wall times recorded are known exactly."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    strftime = staticmethod(time.strftime)
+    gmtime = staticmethod(time.gmtime)
+
+
+@pytest.fixture()
+def clock(monkeypatch) -> FakeClock:
+    import tactinsert.reproduce as R
+
+    fake = FakeClock()
+    monkeypatch.setattr(R, "time", fake)
+    return fake
+
+
+def _wait_for(check: Callable[[], bool], what: str) -> None:
+    """Poll ``check`` until it holds (a background thread's write); fail naming ``what`` if it
+    never does."""
+    pause = threading.Event()
+    for _ in range(6000):
+        if check():
+            return
+        pause.wait(0.01)
+    pytest.fail(f"never happened: {what}")
+
+
+def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path, clock):
     """The CLI turns SIGTERM into Ctrl-C, so the interrupted step's time is counted."""
     import os
     import signal
-    import time
 
     from tactinsert.cli import sigterm_as_ctrl_c
 
     class Terminated(StubTrainer):
         def __call__(self, config, out, **kw):
             if config == "rl_ft":
-                time.sleep(0.05)
+                clock.now += 0.5  # the training ran for 0.5 s
                 os.kill(os.getpid(), signal.SIGTERM)
             return super().__call__(config, out, **kw)
 
@@ -191,35 +227,30 @@ def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path):
     with pytest.raises(KeyboardInterrupt), sigterm_as_ctrl_c():
         run(cfg, Terminated(), CountingLoader())
     state = json.loads((tmp_path / "reproduce.json").read_text())
-    assert state["wall_s"]["train"]["rl_ft"] >= 0.05 and "rl_ft" not in state["trained"]
+    assert state["wall_s"]["train"]["rl_ft"] == 0.5 and "rl_ft" not in state["trained"]
 
 
-def test_a_running_step_records_its_wall_time_as_it_goes(tmp_path):
+def test_a_running_step_records_its_wall_time_as_it_goes(tmp_path, clock):
     """A step's time reaches the state file while it runs (what a kill, which no ``finally``
     sees, leaves of it), and its total at the end is the step's whole duration, counted once."""
-    import time
-
     from tactinsert.reproduce import State
 
     path = tmp_path / "reproduce.json"
+
+    def on_disk() -> float | None:
+        return json.loads(path.read_text()).get("wall_s", {}).get("train", {}).get("rl_star")
+
     state = State(path, {"seed": 0})
-    t0 = time.perf_counter()
-    with state.timed("train", "rl_star", every=0.02):
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:  # the ticker writes within a few of its periods
-            time.sleep(0.02)
-            saved = json.loads(path.read_text()).get("wall_s", {}).get("train", {})
-            if saved.get("rl_star", 0.0) > 0.05:
-                break
-        assert saved.get("rl_star", 0.0) > 0.05  # on disk before the step ended
-    total = time.perf_counter() - t0
-    got = json.loads(path.read_text())["wall_s"]["train"]["rl_star"]
-    assert got == pytest.approx(total, abs=0.01)
+    with state.timed("train", "rl_star", every=0.01):
+        clock.now += 2.5
+        _wait_for(lambda: on_disk() == 2.5, "the ticker wrote the running step's 2.5 s")
+        clock.now += 0.5
+    assert on_disk() == 3.0  # the whole duration, each second counted once
     # a second invocation's step adds to it; an exception inside still counts
     with pytest.raises(RuntimeError), State(path, {"seed": 0}).timed("train", "rl_star"):
-        time.sleep(0.03)
+        clock.now += 0.75
         raise RuntimeError("stopped")
-    assert json.loads(path.read_text())["wall_s"]["train"]["rl_star"] >= got + 0.03
+    assert on_disk() == 3.75
 
 
 def test_retrained_checkpoint_is_evaluated_again(tmp_path):
@@ -338,7 +369,9 @@ def test_cli_evaluate_scripted_oracle(tmp_path, monkeypatch, capsys):
     assert "100.0" in out and (tmp_path / "summary.json").is_file()
     s = json.loads((tmp_path / "summary.json").read_text())
     assert [o["object"] for o in s["objects"]] == ["cylinder", "cuboid"]
-    assert main(["evaluate", "oracle", "--objects", "teapot"]) == 1
+    capsys.readouterr()
+    assert main(["evaluate", "oracle", "--objects", "teapot"]) == 2  # a usage error
+    assert "argument --objects: unknown objects teapot" in capsys.readouterr().err
 
 
 def test_env_opts_parse_json_values_else_strings():
@@ -450,35 +483,72 @@ def test_overlapped_evaluation_gives_the_same_table(tmp_path):
     assert [r.trials for r in again.results] == [r.trials for r in overlapped.results]
 
 
+def _gated_fake_env(signals: str, obs_mode: str, config):
+    """``make_fake_env`` once the file ``release`` appears in ``signals``; it first leaves
+    ``started`` there, and ``waited_out`` if the release never came (a picklable factory for
+    the evaluation's worker process, with ``functools.partial``)."""
+    from tactinsert.evaluation import make_fake_env
+
+    sig = Path(signals)
+    (sig / "started").touch()
+    pause = threading.Event()
+    for _ in range(12000):
+        if (sig / "release").exists():
+            break
+        pause.wait(0.01)
+    else:
+        (sig / "waited_out").touch()
+    return make_fake_env(obs_mode, config)
+
+
 def test_an_interrupted_training_stops_the_background_evaluation(tmp_path):
     """Ctrl-C (KeyboardInterrupt) in the training beside a background evaluation: the
-    evaluation is cancelled at once (not waited for), not marked done, and redone on resume."""
-    import time
+    evaluation is cancelled at once (not waited for), not marked done, and redone on resume.
+    The background evaluation's env is held until the test releases it, which it never does
+    before the reproduction returns: had the reproduction waited for the evaluation, the env's
+    wait would have run out (``waited_out``) and the evaluation finished."""
+    import functools
 
     from tactinsert.evaluation import make_fake_env
 
-    cfg = small_cfg(tmp_path, policies=("rl_star", "sl"), bootstrap=False, overlap=True)
-    cfg.trials = 3000  # 9000 fake trials, ~30 s: still running when SL's training stops
+    sig = tmp_path / "signals"
+    sig.mkdir()
+    out = tmp_path / "repro"
+    cfg = small_cfg(out, policies=("rl_star", "sl"), bootstrap=False, overlap=True)
 
-    class SlowStop(StubTrainer):
+    class StopWhenStarted(StubTrainer):
         def __call__(self, config, out, **kw):
             if config == "sl" and not kw.get("resume"):
-                time.sleep(1.0)  # the background evaluation of RL* is under way
+                _wait_for(lambda: (sig / "started").exists(), "the background evaluation began")
                 (Path(out) / "checkpoint.pt").parent.mkdir(parents=True, exist_ok=True)
                 (Path(out) / "checkpoint.pt").write_text("partial sl")
                 raise KeyboardInterrupt
             return super().__call__(config, out, **kw)
 
-    t0 = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
         reproduce(
             cfg,
-            train_fn=SlowStop(),
+            train_fn=StopWhenStarted(),
             load_fn=CountingLoader(),
-            env_factory=make_fake_env,
+            env_factory=functools.partial(_gated_fake_env, str(sig)),
             make_plots=False,
             log=lambda _: None,
         )
-    assert time.perf_counter() - t0 < 15  # not waited for
-    state = json.loads((tmp_path / "reproduce.json").read_text())
+    assert not (sig / "waited_out").exists()  # the evaluation was stopped, not waited for
+    (sig / "release").touch()
+    state = json.loads((out / "reproduce.json").read_text())
     assert "rl_star" in state["trained"] and state["evaluated"] == {}
+    # resumed: RL*'s evaluation is done again, SL's training continues
+    trainer = StubTrainer()
+    res = reproduce(
+        cfg,
+        train_fn=trainer,
+        load_fn=CountingLoader(),
+        env_factory=make_fake_env,
+        make_plots=False,
+        log=lambda _: None,
+    )
+    assert trainer.calls == [("sl", True, None)]
+    assert [r.policy for r in res.results] == ["rl_star", "sl"]
+    state = json.loads((out / "reproduce.json").read_text())
+    assert set(state["evaluated"]) == {"rl_star", "sl"}

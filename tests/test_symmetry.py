@@ -83,10 +83,16 @@ def test_masks_and_shape_checks() -> None:
 
 @pytest.fixture(scope="module")
 def flow_env():
-    pytest.importorskip("tactinsert.sensor_model")
     from tactinsert.env import InsertionEnv
 
-    return InsertionEnv(env="hole", obs_mode="flow", grasp=NO_NOISE, render_all_frames=False)
+    # given starts that insert at once are reported (info["done_at_reset"]), not refused
+    return InsertionEnv(
+        env="hole",
+        obs_mode="flow",
+        grasp=NO_NOISE,
+        render_all_frames=False,
+        inserted_start="report",
+    )
 
 
 def _mirrored_error(err: tuple[float, float, float], element: str) -> tuple[float, ...]:

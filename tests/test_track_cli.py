@@ -17,6 +17,60 @@ def _rows(path: Path) -> list[list[str]]:
         return list(csv.reader(f))
 
 
+def _mjpg_writer(path: Path, size: tuple[int, int]):
+    """An MJPG AVI writer at 10 fps. OpenCV writes MJPG AVI with its own built-in encoder (no
+    FFmpeg or system codec involved), so a writer that does not open is a broken install."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, size)
+    assert writer.isOpened(), f"OpenCV {cv2.__version__} could not open an MJPG writer"
+    return writer
+
+
+def _marker_rows(reference, result) -> list[list[str]]:
+    """The rows markers.csv documents (frame, marker, row, col, x0, y0, x, y, tracked; px to
+    3 decimals), written out here from a tracking result."""
+    rows = []
+    for k in range(len(result)):
+        for i, (x0, y0) in enumerate(reference.positions):
+            x, y = result.positions[k][i]
+            row, col = int(reference.row[i]), int(reference.col[i])
+            tracked = str(int(bool(result.tracked[k][i])))
+            rows.append(
+                [str(k), str(i), str(row), str(col), f"{x0:.3f}", f"{y0:.3f}", f"{x:.3f}"]
+                + [f"{y:.3f}", tracked]
+            )
+    return rows
+
+
+def _slip_rows(result) -> list[list[str]]:
+    """The rows slip.csv documents (frame, contact, slip, deviating, rotation_deg to 4 decimals)."""
+    return [
+        [str(k), str(int(bool(result.contact[k]))), str(int(bool(result.slip[k])))]
+        + [str(int(result.deviating[k])), f"{float(result.rotation_deg[k]):.4f}"]
+        for k in range(len(result))
+    ]
+
+
+def _check_known_motion(markers: list[list[str]], moves: list[np.ndarray], p0: np.ndarray):
+    """The tracked markers of markers.csv moved as the synthetic pad was moved: ``moves[k]`` is
+    the displacement (M, 2) px of the lattice points ``p0`` in frame k. Each marker is matched to
+    its lattice point by its reference position; the tracker's sub-pixel accuracy on these
+    frames is 0.1 px on average and 0.5 px at worst (tests/test_marker_track.py)."""
+    ref = np.array([[float(r[4]), float(r[5])] for r in markers if r[0] == markers[0][0]])
+    nearest = np.argmin(((ref[:, None, :] - p0[None, :, :]) ** 2).sum(-1), axis=1)
+    assert np.abs(ref - p0[nearest]).max() < 0.5  # every marker found at its lattice point
+    err = []
+    for r in markers:
+        if r[8] == "1":
+            k, i = int(r[0]), int(r[1])
+            moved = np.array([float(r[6]) - float(r[4]), float(r[7]) - float(r[5])])
+            err.append(np.hypot(*(moved - moves[k][nearest[i]])))
+    err = np.asarray(err)
+    assert len(err) > 0.9 * len(markers)  # nearly all markers stay tracked
+    assert err.mean() <= 0.1 and err.max() <= 0.5, (err.mean(), err.max())
+
+
 @pytest.fixture()
 def real_folder(real_data_dir: Path, tmp_path: Path) -> Path:
     src = real_data_dir / "gelslim3"
@@ -59,9 +113,7 @@ def test_track_video_with_reference_index(real_data_dir: Path, tmp_path: Path):
     imgs = [cv2.imread(str(src / n)) for n in ["sample_10.jpg", "ref.jpg", "ref.jpg"]]
     video = tmp_path / "clip.avi"
     h, w = imgs[0].shape[:2]
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
-    if not writer.isOpened():
-        pytest.skip("OpenCV cannot write MJPG video here")
+    writer = _mjpg_writer(video, (w, h))
     for im in imgs:
         writer.write(im)
     writer.release()
@@ -90,25 +142,29 @@ def test_track_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     assert "no markers" in capsys.readouterr().err
 
 
-def _synthetic_folder(folder: Path, n: int) -> list[np.ndarray]:
+def _synthetic_folder(
+    folder: Path, n: int
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """``n`` lossless PNG frames of a synthetic pad pressed and dragged (part of it slipping),
-    frame 0 at rest; returns the RGB frames."""
+    frame 0 at rest; returns the RGB frames, each frame's displacement (M, 2) px of the lattice
+    points, and the lattice points (M, 2) px."""
     import cv2
 
     from tactinsert import _native
 
     p0 = np.asarray(_native.synth_lattice())
     folder.mkdir()
-    frames = []
+    frames, moves = [], []
     for k in range(n):
         t = k / (n - 1)
-        q = p0.copy()
-        q[:, 0] += np.where(p0[:, 0] > 420, 9.0, 2.5) * t  # the right part slips
-        q[:, 1] -= 1.5 * t
-        rgb = _native.synth_frame(q, seed=70 + k)
+        move = np.zeros_like(p0)
+        move[:, 0] = np.where(p0[:, 0] > 420, 9.0, 2.5) * t  # the right part slips
+        move[:, 1] = -1.5 * t
+        rgb = _native.synth_frame(p0 + move, seed=70 + k)
         cv2.imwrite(str(folder / f"f{k:03d}.png"), rgb[:, :, ::-1])
         frames.append(rgb)
-    return frames
+        moves.append(move)
+    return frames, moves, p0
 
 
 def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch):
@@ -116,7 +172,7 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
     from tactinsert.commands import track as track_cmd
 
     n, chunk = 23, 5
-    frames = _synthetic_folder(tmp_path / "long", n)
+    frames, moves, p0 = _synthetic_folder(tmp_path / "long", n)
     # Spy: chunk sizes tracked, and how many images had been read when each chunk was
     # tracked (streaming: at most the reference and one chunk ahead of the results).
     reads = {"n": 0}
@@ -141,17 +197,18 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
     assert [s for s, _ in seen] == [5, 5, 5, 5, 3]
     for i, (_, r) in enumerate(seen):
         assert r <= 1 + (i + 1) * chunk  # the reference, then chunk by chunk
-    # One-shot tracking of all frames gives the same rows, value for value.
+    markers = _rows(out / "markers.csv")
+    slip = _rows(out / "slip.csv")
+    assert markers[0] == ["frame", "marker", "row", "col", "x0", "y0", "x", "y", "tracked"]
+    assert slip[0] == ["frame", "contact", "slip", "deviating", "rotation_deg"]
+    _check_known_motion(markers[1:], moves, p0)
+    # One-shot tracking of all frames (the same kernel as the chunks) gives the same rows,
+    # value for value.
     tracker = tracking.MarkerTracker.from_reference(frames[0])
     whole = tracker.track(np.stack(frames))
     assert whole.slip.any() and not whole.slip[0]  # the drag makes slip
-    expect_markers = [list(map(str, r)) for r in track_cmd.marker_rows(tracker.reference, whole)]
-    expect_slip = [list(map(str, r)) for r in track_cmd.slip_rows(whole)]
-    markers = _rows(out / "markers.csv")
-    slip = _rows(out / "slip.csv")
-    assert markers[0] == list(track_cmd.MARKERS_HEADER)
-    assert markers[1:] == expect_markers
-    assert slip[1:] == expect_slip
+    assert markers[1:] == _marker_rows(tracker.reference, whole)
+    assert slip[1:] == _slip_rows(whole)
     assert len(slip) == n + 1 and slip[-1][0] == str(n - 1)
     names = sorted(p.name for p in (out / "annotated").iterdir())
     assert names == [f"frame_{k:05d}.png" for k in range(n)]
@@ -161,16 +218,13 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
 def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     """A video tracked one frame at a time (``--chunk 1``, reference = the last frame, counted
     from the end) gives the rows of one-shot tracking of its decoded frames."""
-    import cv2
 
     from tactinsert.commands import track as track_cmd
     from tactinsert.tracking import MarkerTracker
 
-    frames = _synthetic_folder(tmp_path / "src", 6)
+    frames, _, _ = _synthetic_folder(tmp_path / "src", 6)
     video = tmp_path / "clip.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
-    if not writer.isOpened():
-        pytest.skip("OpenCV cannot write MJPG video here")
+    writer = _mjpg_writer(video, (640, 480))
     for f in frames:
         writer.write(np.ascontiguousarray(f[:, :, ::-1]))
     writer.release()
@@ -182,7 +236,6 @@ def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     assert main([*args, "--no-images", "--no-progress"]) == 0
     tracker = MarkerTracker.from_reference(decoded[-1])
     whole = tracker.track(np.stack(decoded))
-    markers = _rows(out / "markers.csv")[1:]
-    assert markers == [list(map(str, r)) for r in track_cmd.marker_rows(tracker.reference, whole)]
-    assert _rows(out / "slip.csv")[1:] == [list(map(str, r)) for r in track_cmd.slip_rows(whole)]
-    assert main([*args[:-2], "--chunk", "0"]) == 1
+    assert _rows(out / "markers.csv")[1:] == _marker_rows(tracker.reference, whole)
+    assert _rows(out / "slip.csv")[1:] == _slip_rows(whole)
+    assert main([*args[:-2], "--chunk", "0"]) == 2

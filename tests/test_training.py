@@ -239,8 +239,9 @@ def test_each_config_trains_end_to_end_on_the_fake_env(tmp_path, name) -> None:
         sl = load_policy(run)
         assert isinstance(sl, SLPolicy)
         obs = np.random.default_rng(0).standard_normal((2, 12, 4, 24, 32)).astype(np.float32)
-        np.testing.assert_allclose(
-            sl.predict_error(obs), -sl.act_batch(obs) * FakeInsertionEnv.ACTION_SCALE, rtol=1e-6
+        # the same forward twice, then minus the action times the scale (float64) both ways
+        np.testing.assert_array_equal(
+            sl.predict_error(obs), -sl.act_batch(obs) * FakeInsertionEnv.ACTION_SCALE
         )
     pol = load_policy(run)
     shape = {"flow": (12, 4, 24, 32), "rgb": (12, 6, 48, 64), "ft": (32, 5)}[cfg.env.obs_mode]
@@ -475,7 +476,6 @@ def test_policy_is_the_actor_scaled_by_the_calibrated_gains(tmp_path) -> None:
 
 def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     from tactinsert import cli
-    from tactinsert.agents.sl import fitted_gains
 
     cfg = tiny("rl_no_curriculum", budget=30)
     run = train(cfg, tmp_path / "run", progress=False)
@@ -486,45 +486,31 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
     trainer.load(load_checkpoint(run / "checkpoint.pt"))
     r = trainer.calibration_attempts(cfg.calibration.episodes)
     states, actions = r.states, r.actions
-    expected = fitted_gains(actions, np.clip(-states, -1.0, 1.0))
-    proposed = trainer.calibration_attempts(cfg.calibration.episodes, gains=expected)
     assert len(states) == cal["points"]
-    np.testing.assert_allclose(cal["regression_gains"], expected)
+    # By hand: per output, the least-squares factor g of g * action ~ the corrective action
+    # -state (the critic's state is error / ACTION_SCALE), clipped to [0, 1], solved by numpy's
+    # lstsq. Both are float64 sums of n products: each off by at most n eps64 sum|a y| (and
+    # sum a^2 likewise), so the gains agree to 4 n eps64 (sum|a y| / sum a^2 + 1).
+    p = actions.astype(np.float64)
+    y = np.clip(-states[:, :3], -1.0, 1.0).astype(np.float64)
+    by_hand = [float(np.clip(np.linalg.lstsq(p[:, [k]], y[:, k])[0][0], 0, 1)) for k in range(3)]
+    n, eps = len(p), np.finfo(np.float64).eps
+    tol = 4 * n * eps * (np.abs(p * y).sum(0) / (p**2).sum(0) + 1)
+    assert np.all(np.abs(np.asarray(cal["regression_gains"]) - by_hand) <= tol)
     assert cal["proposed_gains"] == cal["regression_gains"]
-    # adopted exactly when the same episodes, run with them, return more on average; else
-    # each proposed gain alone is tried, and the best that returns more is adopted
+    # Every return recorded is that of the same episodes run again with its gains (the same
+    # code path, run again in this process: bit for bit). Which of them is adopted is checked
+    # on synthetic returns (test_calibration_decisions_on_synthetic_returns).
     v, tried = cal["validation"], cal["candidates"]
-    assert v["return_trained"] == pytest.approx(float(r.returns.mean()))
-    assert v["return_proposed"] == pytest.approx(float(proposed.returns.mean()))
-    if cal["proposed_gains"] == [1.0, 1.0, 1.0]:
-        assert tried == [] and not cal["adopted"]
+    assert v["return_trained"] == float(r.returns.mean())
+    if tried:
+        assert tried[0]["gains"] == cal["proposed_gains"]
+        assert tried[0]["return"] == v["return_proposed"]
     else:
-        assert tried[0] == {
-            "gains": cal["proposed_gains"],
-            "return": v["return_proposed"],
-            "success": v["success_proposed"],
-        }
-    if v["return_proposed"] > v["return_trained"]:
-        assert len(tried) == 1 and cal["adopted"] and cal["gains"] == cal["proposed_gains"]
-    else:
-        singles = [
-            [g if j == i else 1.0 for j in range(3)]
-            for i, g in enumerate(cal["proposed_gains"])
-            if g != 1.0
-        ]
-        singles = [s for s in singles if s != cal["proposed_gains"]]
-        assert [t["gains"] for t in tried[1:]] == singles
-        better = [t for t in tried if t["return"] > v["return_trained"]]
-        assert cal["adopted"] == bool(better)
-        best = max(better, key=lambda t: t["return"])["gains"] if better else [1.0, 1.0, 1.0]
-        assert cal["gains"] == best
-        for t in tried[1:]:  # each candidate's return replayed from the same episodes
-            again = trainer.calibration_attempts(
-                cfg.calibration.episodes, gains=np.asarray(t["gains"])
-            )
-            assert t["return"] == pytest.approx(float(again.returns.mean()))
-    # the yaw sweep: each step replayed on the same episodes with the gains kept; the best is
-    # kept where it returns more than none
+        assert cal["proposed_gains"] == [1.0, 1.0, 1.0] and not cal["adopted"]
+    for t in tried:
+        again = trainer.calibration_attempts(cfg.calibration.episodes, gains=np.asarray(t["gains"]))
+        assert t["return"] == float(again.returns.mean())
     kept = np.asarray(cal["gains"]) if cal["adopted"] else None
     sweeps = cal["yaw_sweep_candidates"]
     assert [c["deg"] for c in sweeps] == list(cfg.calibration.yaw_sweep_deg)
@@ -532,26 +518,18 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
         again = trainer.calibration_attempts(
             cfg.calibration.episodes, gains=kept, yaw_sweep=float(np.radians(c["deg"]))
         )
-        assert c["return"] == pytest.approx(float(again.returns.mean()))
-    helps = [c for c in sweeps if c["return"] > cal["return_kept"]]
-    best = max(helps, key=lambda c: c["return"])["deg"] if helps else 0.0
-    assert cal["yaw_sweep_rad"] == pytest.approx(np.radians(best))
-    # the x, y bound: replayed on the same episodes with the gains and the sweep kept, at the
-    # half-width of the square of errors turned by up to theta_range; kept where it returns
-    # more than without
+        assert c["return"] == float(again.returns.mean())
+    # the x, y bound is tried at the half-width of the square of errors turned by up to
+    # theta_range
     radius = cfg.env.xy_range * (math.cos(cfg.env.theta_range) + math.sin(cfg.env.theta_range))
-    assert cal["return_before_bound"] == pytest.approx(
-        max([cal["return_kept"]] + [c["return"] for c in helps])
-    )
     again = trainer.calibration_attempts(
         cfg.calibration.episodes,
         gains=kept,
         yaw_sweep=cal["yaw_sweep_rad"],
         xy_bound=radius,
     )
-    assert cal["xy_bound_return"] == pytest.approx(float(again.returns.mean()))
-    bounded = cal["xy_bound_return"] > cal["return_before_bound"]
-    assert cal["xy_bound_m"] == (radius if bounded else 0.0)
+    assert cal["xy_bound_return"] == float(again.returns.mean())
+    assert cal["xy_bound_m"] in (0.0, pytest.approx(radius))
     meta = torch.load(run / "policy.pt", weights_only=True)["meta"]
     assert meta["xy_bound_m"] == cal["xy_bound_m"]
     trainer.close()
@@ -591,7 +569,7 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
         recalibrate(train(tiny("sl"), tmp_path / "sl", progress=False))
 
 
-def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkeypatch) -> None:
+def test_calibration_decisions_on_synthetic_returns(tmp_path, monkeypatch) -> None:
     # Synthetic returns on the same episodes: the actor as trained 1.0, the whole proposal
     # (0.3, 0, 0.5) 0.5, its gains alone 1.2 (x), 0.8 (y), 1.5 (theta): theta's alone is kept.
     import tactinsert.training.trainer as T
@@ -681,6 +659,21 @@ def test_a_rejected_proposal_falls_back_to_its_best_single_gain(tmp_path, monkey
     assert asked_bound[-1] == ((1.0, 1.0, 1.0), 0.0, pytest.approx(radius))
     assert trainer.calibration["xy_bound_m"] == 0.0
     assert trainer.policy()["meta"]["xy_bound_m"] == 0.0
+    trainer.close()
+    # a proposal that returns more than the actor as trained (1.3 > 1.0) is adopted at once, no
+    # single gain tried; no sweep beats it (1.2, 1.1, 1.0), the bound does (1.4)
+    table[0.3, 0.0, 0.5] = 1.3
+    swept.update({((0.3, 0.0, 0.5), d): r for d, r in ((1.5, 1.2), (2.0, 1.1), (2.5, 1.0))})
+    bounded[(0.3, 0.0, 0.5), 0.0] = 1.4
+    trainer = Trainer(cfg, tmp_path / "adopt", progress=False)
+    trainer.load(load_checkpoint(run / "checkpoint.pt"))
+    monkeypatch.setattr(trainer, "calibration_attempts", attempts)
+    trainer.calibrate()
+    cal = trainer.calibration
+    assert cal["adopted"] and cal["gains"] == [0.3, 0.0, 0.5]
+    assert [c["gains"] for c in cal["candidates"]] == [[0.3, 0.0, 0.5]]
+    assert cal["return_kept"] == 1.3 and cal["yaw_sweep_rad"] == 0.0
+    assert cal["xy_bound_return"] == 1.4 and cal["xy_bound_m"] == pytest.approx(radius)
     trainer.close()
     with pytest.raises(ValueError, match="yaw_sweep_deg"):
         C.CalibrationConfig(yaw_sweep_deg=(2.0, 3.0))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 
 import numpy as np
@@ -14,9 +13,6 @@ from tactinsert.agents import load_policy
 from tactinsert.training import read_metrics, train
 from tactinsert.training.trainer import load_checkpoint
 from test_training import tiny
-
-HAS_SENSOR = importlib.util.find_spec("tactinsert.sensor_model") is not None
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -47,7 +43,6 @@ def test_rl_ft_on_the_simulator(tmp_path) -> None:
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
 
 
-@pytest.mark.skipif(not HAS_SENSOR, reason="tactinsert.sensor_model not available yet")
 @pytest.mark.parametrize("name", ["rl_star", "rl_rgb", "rl_no_curriculum", "sl"])
 def test_tactile_configs_on_the_simulator(tmp_path, name) -> None:
     cfg = sim(name, budget=4, boot=6)

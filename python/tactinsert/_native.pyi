@@ -1,4 +1,11 @@
-"""Typed stub of the Rust extension module ``tactinsert._native``."""
+"""Typed stub of the Rust extension module ``tactinsert._native``.
+
+Every argument is checked before any work: a wrong type raises TypeError, a wrong value, shape,
+dtype, layout (arrays must be C-contiguous, outputs writeable and sharing no memory) or a
+non-finite number raises ValueError, each message starting with the argument's name and saying
+what it accepts and what it got. Seeds and noise keys are ints in [0, 2**64 - 1]. A defect of
+the native code surfaces as RuntimeError, never as a crash.
+"""
 
 __version__: str
 
@@ -51,7 +58,8 @@ class MarkerTrackerCore:
         """Half sizes (x, y) of the search window, pixels."""
     def track(self, frames: _np.ndarray) -> dict[str, _np.ndarray]:
         """Tracks (F, H, W, 3) or (F, H, W) uint8; keys: positions, tracked, displacement,
-        flow, contact, slip, deviating, residual, stick, rotation_deg, mean_shift, divergence."""
+        flow, contact, slip, deviating, residual, stick, rotation_deg, mean_shift, divergence.
+        A single frame (H, W, 3) is a ValueError: ``frame[None]`` is a sequence of one."""
     def track_chunk(self, frames: _np.ndarray, state: TrackStateCore) -> dict[str, _np.ndarray]:
         """Tracks the next frames of the sequence ``state`` follows and advances it (the keys
         of ``track``); the chunks of a sequence give one ``track`` call's results exactly."""

@@ -9,7 +9,8 @@ action in the gripper frame, are computed here (``hand_pose_for_error``, ``apply
 The decision follows the paper: the attempt is *blocked* when the tactile slip detector
 (``tactinsert.tracking`` via ``tactinsert.sensors.BlockedDetector``: strong slip evidence that
 persists, not a brush along a wall edge) fires during the descent, *inserted* otherwise. The
-simulator's truth (did the object reach the insertion depth) is kept beside it.
+simulator's truth (did the object enter the opening and reach the insertion depth:
+``tactinsert.robot``) is kept beside it.
 ``decide_by="truth"`` uses the truth instead (and needs no tactile images).
 """
 
@@ -69,7 +70,7 @@ class AttemptResult:
     record: DescentRecord
     reading: TactileReading | None
     blocked: bool  # the decision (detector, or truth when decide_by="truth")
-    blocked_truth: bool  # the simulator's truth: the object did not reach the insertion depth
+    blocked_truth: bool  # the simulator's truth: the object did not enter the opening to depth
     unstable: bool
     physics_s: float
     render_s: float

@@ -6,6 +6,11 @@ Every subcommand module exposes ``add_parser(subparsers)`` that registers its pa
 SIGTERM (``kill``, a scheduler's stop, a CI timeout) is handled as Ctrl-C: a training stops
 after its episode with a usable checkpoint, a reproduction records the wall time spent so far,
 and the exit code is 130.
+
+Errors reach the user as one line, ``tactinsert COMMAND: error: ...``, never a traceback: a
+refused flag exits 2 (argparse's own, or ``UsageError`` from a check after parsing), an output
+that cannot be written or an input that cannot be read (any OSError) exits 1 naming the path,
+as does a refused value deeper down (ValueError).
 """
 
 from __future__ import annotations
@@ -49,20 +54,42 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version (0) or a refused flag (2), already printed
+        return exc.code if isinstance(exc.code, int) else 0
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from tactinsert.commands._args import UsageError
+
     try:
         with sigterm_as_ctrl_c():
             return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
+    except UsageError as exc:
         print(f"tactinsert {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        print(f"tactinsert {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line; an OSError names its path (``PATH: REASON``)."""
+    from tactinsert.atomic_io import WriteError
+
+    if isinstance(exc, OSError) and not isinstance(exc, WriteError) and exc.filename:
+        text = f"{exc.filename}: {exc.strerror or exc}"
+        if exc.filename2:
+            text += f" ({exc.filename2})"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
 
 
 @contextmanager

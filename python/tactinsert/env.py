@@ -6,36 +6,55 @@ One ``step`` is one insertion attempt. The episode:
   variations (force, height, in-grasp pose noise), samples the initial error uniformly in
   ``[-xy_range, xy_range]^2 x [-theta_range, theta_range]`` (or takes ``options["error"]``), and
   makes the FIRST attempt at that error, as the paper's robot does; its observation is returned.
-  If that first attempt already inserts, ``info["success"]`` is True at reset and the episode is
-  over: a ``step`` then returns the same observation with reward 0 and ``terminated=True``
-  without moving (``info["done_at_reset"]`` is True). An episode that ended in a ``step``
-  (terminated or truncated) takes no more: ``step`` raises ``RuntimeError`` until ``reset``.
+  ``options`` takes only ``env``, ``object`` and ``error`` (None: not given); an unknown key or
+  name, or an error beyond the episode's bounds (below), raises ``ValueError``. ``xy_range`` and
+  ``theta_range`` must lie within the bounds too (``EnvConfig`` checks them).
+- A start whose first attempt ends the episode (it inserted, or the simulation blew up), by
+  ``inserted_start``:
+
+  - ``"redraw"`` (default; for plain Gymnasium clients such as SB3's Monitor or
+    ``RecordEpisodeStatistics``, which expect every episode to take steps): reset draws a new
+    grasp and error from the env's RNG and tries again, up to ``MAX_START_DRAWS`` starts
+    (then ``RuntimeError``). ``info["inserted_starts"]`` and ``info["unstable_starts"]`` count
+    the starts drawn again (each cost one attempt; ``info["attempts"]`` counts the episode's own).
+    A given ``options["error"]`` cannot be drawn again: reset raises ``InsertedAtReset``.
+  - ``"report"`` (the paper's protocol, used by the trainer, the evaluation and the probe: such a
+    trial is a success with zero actions): reset returns it with ``info["success"]`` (when it
+    inserted) and ``info["done_at_reset"]`` True; ``step`` then raises ``RuntimeError``.
+
+  An episode that ended in a ``step`` (terminated or truncated) takes no more: ``step`` raises
+  ``RuntimeError`` until ``reset``.
 - ``step(action)``: ``action`` in ``[-1, 1]^3`` is scaled by ``ACTION_SCALE`` to
   ``(dx m, dy m, dtheta rad)`` in the gripper frame; out-of-range values are clipped to the box,
-  a NaN/inf or wrongly shaped action raises ``ValueError``. The gripper moves, and unless the new
-  error is out of bounds (then the episode terminates as a failure without an attempt, with a
+  an action that is not 3 finite numbers raises ``ValueError``. The gripper moves, and unless the
+  new error is out of bounds (then the episode terminates as a failure without an attempt, with a
   zero observation) the next attempt is made.
 - Reward, termination and truncation: ``tactinsert.reward`` (success; |x| or |y| > 12 mm or
-  |theta| > 15 deg; truncated after 15 attempts, the reset's attempt included).
+  |theta| > 15 deg; truncated after 15 attempts, the reset's attempt included, so after 14
+  steps). The registered id carries a ``TimeLimit`` of ``max_attempts`` (15) steps, which counts
+  steps only and so never ends an episode before the env's own truncation; a larger
+  ``RewardConfig.max_attempts`` needs ``gym.make(..., max_episode_steps=...)`` as large.
 - ``info`` (reset and every step): ``error`` (3,) float64, the true error (x m, y m, theta rad)
   AFTER the step, for the asymmetric critic; ``success``, ``attempts``, ``object``, ``env``,
-  ``blocked`` (the slip detector's decision), ``blocked_truth`` (simulator), ``unstable`` (MuJoCo
-  blew up: the episode then terminates, ``success`` False, zero observation), ``failed``
-  (out-of-bounds termination), ``done_at_reset``.
+  ``blocked`` (the decision), ``blocked_truth`` (simulator), ``unstable`` (MuJoCo blew up: the
+  episode then terminates, ``success`` False, zero observation), ``failed`` (out-of-bounds
+  termination), ``done_at_reset``, ``inserted_starts``, ``unstable_starts``.
 
 Blocked or inserted: ``decide_by="detector"`` (default, as the paper's robot) takes marker_track's
-slip detector over the contact window; ``decide_by="truth"`` takes the simulator's truth (the
-object reached 4 mm below the fixture top). The detector is ``tactinsert.sensors.BlockedDetector``
-(config ``blocked_detector``): strong slip evidence (45 % of the markers off the rigid fit, or the
-pad's mean or its contact region pushed along the gripper's vertical axis) that persists for
-0.2 s. The tracker's raw per-frame slip flag agreed with the truth on only 0.64 of hole attempts
-(it fires whenever the object brushes a wall edge on its way in); the persistent decision agrees
-on 0.89 (2000 probe attempts), the rest being mostly attempts where the object was stopped and
-pushed up in the grasp before it slid in (docs/results.md, probe section).
+slip detector over the contact window; ``decide_by="truth"`` takes the simulator's truth. The
+truth (``tactinsert.robot``): the object entered the opening, i.e. at the end of the descent its
+bottom outline (the catalogue footprint, placed by the object's final 3-D pose and projected on
+the table) lies within the fixture's free region (``scenes.free_region``: the hole's opening, the
+footprint grown by ``side_gap("hole")``; the free side of the wall faces), and its bottom reached
+``DescentConfig.insert_depth`` below the fixture top. The detector is
+``tactinsert.sensors.BlockedDetector`` (config ``blocked_detector``): strong slip evidence (45 %
+of the markers off the rigid fit, or the pad's mean or its contact region pushed along the
+gripper's vertical axis) that persists for 0.2 s; docs/results.md (probe section) compares it
+with the truth.
 
 The sensor's gel/object friction is the grasp's (``sensor_config_for``): the gel gives way at the
 traction at which the grasp slips.
-``render_all_frames=False`` renders and tracks only the 12 kept frames (2.5x faster).
+``render_all_frames=False`` renders and tracks only the 12 kept frames.
 ``keep_rgb`` says which frames' pixels the attempt's reading keeps (``info`` never holds them):
 ``"auto"`` what the observation needs (in ``rgb`` mode only the 12 observed frames' 10 x 10
 block averages, the pixels of ``cv2.resize(..., INTER_AREA)``, made while each frame is in
@@ -43,6 +62,9 @@ cache; none otherwise: each frame is tracked while in cache and not written out)
 ``"observed"`` the 12 (``observation_for(res, "rgb")`` in any mode, as the probe does), ``"all"``
 every frame.
 
+Registration: ``import tactinsert`` registers ``tactinsert/Insertion-v0``; Gymnasium 1.x loads no
+plugins, so a fresh interpreter that has not imported it uses
+``gym.make("tactinsert:tactinsert/Insertion-v0")`` (Gymnasium imports the module before the id).
 Vector envs: ``gym.make_vec("tactinsert/Insertion-v0", num_envs=N, vectorization_mode="async",
 vector_kwargs={"context": "spawn"})``. Use "spawn" (or "forkserver"): forking a process whose
 native thread pools are already running can deadlock the workers.
@@ -54,6 +76,14 @@ Observations (``obs_mode``), the actor's input only:
 - ``rgb``: (12, 6, 48, 64) uint8, the same frames x (sensor0 RGB, sensor1 RGB), area-downsampled.
 - ``ft``: (32, 5) float32, 32 of the 120 wrist samples of Fx, Fy, Fz, Tx, Ty (N, N m; tared at
   the start of the descent, hand frame), clipped to +-``FT_LIMIT``.
+
+Gymnasium's ``check_env`` passes without warnings. Stable-Baselines3's checker accepts the action
+space (float32, symmetric, [-1, 1]) and the bounded, symmetric float32 boxes, but warns about
+every observation's shape: it takes only 1-D vectors and 3-D images, and these are sequences of
+frames (4-D) or of F/T samples (2-D). Its default policies would flatten them or read the 12
+frames as image channels; the agents here (``tactinsert.agents``) read the frame axis as time.
+Flattening would change the observation's layout, so the shapes stay; an SB3 user wraps the env
+in ``gymnasium.wrappers.FlattenObservation`` or gives a custom feature extractor.
 """
 
 from __future__ import annotations
@@ -90,6 +120,14 @@ RGB_SIZE = (48, 64)  # rows, cols
 FLOW_LIMIT = 200.0  # px
 FT_LIMIT = 1000.0  # N and N m
 TRAINING_OBJECTS_FALLBACK = ("cylinder", "hexagon", "ellipse", "cuboid")
+INSERTED_START = ("redraw", "report")  # what reset does with a start whose first attempt ends it
+MAX_START_DRAWS = 100  # starts that "redraw" draws in one reset before it gives up
+RESET_OPTIONS = ("env", "object", "error")
+
+
+class InsertedAtReset(RuntimeError):
+    """``reset(options={"error": ...})`` with ``inserted_start="redraw"``: the first attempt at
+    the given error already ended the episode, and a given error cannot be drawn again."""
 
 
 def _training_objects() -> tuple[str, ...]:
@@ -99,6 +137,30 @@ def _training_objects() -> tuple[str, ...]:
         return tuple(TRAINING_OBJECTS)
     except ImportError:  # pragma: no cover - objects.py is part of the package
         return TRAINING_OBJECTS_FALLBACK
+
+
+def _all_objects() -> tuple[str, ...]:
+    from tactinsert.objects import ALL_OBJECTS
+
+    return ALL_OBJECTS
+
+
+def _action(action: Any) -> np.ndarray:
+    """``action`` as a (3,) float64 array of finite numbers (ValueError naming it otherwise)."""
+    try:
+        a = np.asarray(action)
+        if a.dtype.kind not in "iuf":
+            raise TypeError
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"action: expected 3 finite numbers in [-1, 1] (shape (3,)), got {action!r}"
+        ) from None
+    if a.shape != (3,):
+        raise ValueError(f"action: expected shape (3,), got {a.shape}")
+    a = a.astype(np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError(f"action: expected finite values in [-1, 1], got {a}")
+    return a
 
 
 _SPACES: dict[str, spaces.Box] = {}
@@ -189,6 +251,10 @@ class EnvConfig:
     tracker_config: Any = None  # tactinsert.tracking.TrackerConfig; None = its defaults
     # how the tracker's slip evidence becomes "blocked" (tactinsert.sensors.BlockedDetector)
     blocked_detector: Any = None  # None = BlockedDetector() defaults
+    # a sampled start whose first attempt (made in reset) inserts: "redraw" draws another start
+    # (plain Gymnasium clients: reset never returns an episode that is over), "report" returns
+    # it with info["done_at_reset"] (the paper's protocol: a success with zero actions)
+    inserted_start: str = "redraw"
 
     def __post_init__(self) -> None:
         if isinstance(self.objects, str):
@@ -201,6 +267,53 @@ class EnvConfig:
             raise ValueError(f"keep_rgb: expected one of {KEEP_RGB}, got {self.keep_rgb!r}")
         if not self.objects:
             raise ValueError("objects: expected at least one object name")
+        unknown = [o for o in self.objects if o not in _all_objects()]
+        if unknown:
+            raise ValueError(f"objects: expected names from {_all_objects()}, got {unknown}")
+        if self.inserted_start not in INSERTED_START:
+            raise ValueError(
+                f"inserted_start: expected one of {INSERTED_START}, got {self.inserted_start!r}"
+            )
+        r = self.reward
+        self.xy_range = _check_range("xy_range", self.xy_range, r.max_xy, 1e3, "mm")
+        self.theta_range = _check_range(
+            "theta_range", self.theta_range, r.max_theta, math.degrees(1.0), "deg"
+        )
+
+
+def _check_range(name: str, value: Any, bound: float, scale: float, unit: str) -> float:
+    """``value`` as a float in ``[0, bound]`` (SI units; ``scale`` and ``unit`` for the message)."""
+    accepted = (
+        f"a finite number in [0, {bound:.6g}] ({bound * scale:.6g} {unit}, the episode's bounds)"
+    )
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {accepted}, got {value!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= bound):
+        raise ValueError(f"{name}: expected {accepted}, got {value!r}")
+    return v
+
+
+def _start_error(value: Any, cfg: rwd.RewardConfig) -> np.ndarray:
+    """``options["error"]`` as a (3,) float64 error within the episode's bounds."""
+    accepted = "3 finite numbers (x m, y m, theta rad)"
+    try:
+        err = np.asarray(value)
+        if err.dtype.kind not in "iuf":
+            raise TypeError
+        err = err.astype(np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"options['error']: expected {accepted}, got {value!r}") from None
+    if not np.isfinite(err).all():
+        raise ValueError(f"options['error']: expected {accepted}, got {err}")
+    if rwd.out_of_bounds(err, cfg):
+        raise ValueError(
+            f"options['error']: expected an error within the episode's bounds (|x|, |y| <= "
+            f"{cfg.max_xy * 1e3:g} mm, |theta| <= {math.degrees(cfg.max_theta):g} deg), got "
+            f"({err[0] * 1e3:g} mm, {err[1] * 1e3:g} mm, {math.degrees(err[2]):g} deg)"
+        )
+    return err
 
 
 class InsertionEnv(gym.Env):
@@ -273,6 +386,8 @@ class InsertionEnv(gym.Env):
         self._done = False
         self._done_at_reset = False
         self._reset_done = False
+        self._inserted_starts = 0
+        self._unstable_starts = 0
         self._obs: np.ndarray = np.zeros(self.observation_space.shape, self.observation_space.dtype)
         self._info: dict[str, Any] = {}
         self.last_attempt: AttemptResult | None = None
@@ -285,6 +400,21 @@ class InsertionEnv(gym.Env):
         super().reset(seed=seed)
         cfg = self.config
         options = dict(options or {})
+        unknown = sorted(str(k) for k in options if k not in RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"options: unknown keys {unknown}; expected some of {RESET_OPTIONS}")
+        env_name = options.get("env")
+        if env_name is None:
+            env_name = self._env_name
+        if env_name not in scenes.ENVIRONMENTS:
+            raise ValueError(
+                f"options['env']: expected one of {scenes.ENVIRONMENTS}, got {env_name!r}"
+            )
+        obj = options.get("object")
+        if obj is not None and obj not in _all_objects():
+            raise ValueError(f"options['object']: expected one of {_all_objects()}, got {obj!r}")
+        given = options.get("error")
+        given_err = None if given is None else _start_error(given, cfg.reward)
         if seed is not None and self._own_sensor and self.sensor is not None:
             sc = cfg.sensor_config
             if cfg.randomize_sensor:
@@ -293,50 +423,65 @@ class InsertionEnv(gym.Env):
                 base = sc or SensorConfig()
                 sc = base.randomized(self.np_random, base)
             self.sensor.reseed(int(seed), sensor_config_for(cfg.physics, sc))
-        env_name = options.get("env", self._env_name)
         if env_name != self.robot.env:
             self.robot.set_env(env_name)
         self._env_name = env_name
-        obj = options.get("object")
         if obj is None:
             obj = cfg.objects[int(self.np_random.integers(len(cfg.objects)))]
         self._object = str(obj)
-        grasp = cfg.grasp.sample(self.np_random)
-        if "error" in options and options["error"] is not None:
-            err = np.asarray(options["error"], dtype=np.float64).reshape(3)
-            if not np.isfinite(err).all():
-                raise ValueError(f"options['error']: expected 3 finite numbers, got {err}")
+        r = np.array([cfg.xy_range, cfg.xy_range, cfg.theta_range])
+        self._reset_done = False  # until this reset returns an episode
+        self._inserted_starts = 0
+        self._unstable_starts = 0
+        for _ in range(MAX_START_DRAWS):
+            grasp = cfg.grasp.sample(self.np_random)
+            err = self.np_random.uniform(-r, r) if given_err is None else given_err
+            t0 = time.perf_counter()
+            start_episode(self.robot, self.sensor, self._object, grasp)
+            start_s = time.perf_counter() - t0
+            self.error = err
+            self.attempts = 0
+            res = self._attempt()
+            self.last_timings["episode_start_s"] = start_s
+            if not (res.inserted or res.unstable) or cfg.inserted_start == "report":
+                break
+            if given_err is not None:
+                what = "inserted" if res.inserted else "blew up the simulation (info['unstable'])"
+                raise InsertedAtReset(
+                    f"reset: the first attempt at options['error'] = {tuple(given_err)} {what}, "
+                    "so the episode would be over at reset, and a given error cannot be drawn "
+                    "again; pass inserted_start='report' to get such episodes (info['success'] "
+                    "and info['done_at_reset'] at reset)"
+                )
+            if res.inserted:
+                self._inserted_starts += 1
+            else:
+                self._unstable_starts += 1
         else:
-            r = np.array([cfg.xy_range, cfg.xy_range, cfg.theta_range])
-            err = self.np_random.uniform(-r, r)
-        t0 = time.perf_counter()
-        start_episode(self.robot, self.sensor, self._object, grasp)
-        start_s = time.perf_counter() - t0
-        self.error = err
-        self.attempts = 0
-        self._done = False
-        res = self._attempt()
-        self.last_timings["episode_start_s"] = start_s
-        success = res.inserted
-        self._done = success or res.unstable
+            raise RuntimeError(
+                f"reset: {MAX_START_DRAWS} starts drawn in a row ended at their first attempt "
+                f"({self._inserted_starts} inserted, {self._unstable_starts} unstable) with "
+                f"xy_range={cfg.xy_range:g} m, theta_range={cfg.theta_range:g} rad; widen the "
+                "ranges or pass inserted_start='report'"
+            )
+        self._done = res.inserted or res.unstable
         self._done_at_reset = self._done
         self._reset_done = True
-        self._info = self._make_info(res, success, failed=False)
+        self._info = self._make_info(res, res.inserted, failed=False)
         return self._obs.copy(), dict(self._info, error=self._info["error"].copy())
 
     def step(self, action: Any):
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (3,):
-            raise ValueError(f"action: expected shape (3,), got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action: expected finite values in [-1, 1], got {a}")
+        a = _action(action)
         cfg = self.config
-        if self._done_at_reset:
-            info = dict(self._info, error=self.error.copy())
-            return self._obs.copy(), 0.0, True, False, info
         if not self._reset_done:
             raise RuntimeError(
                 "step: call reset() first (the episode's first attempt is made there)"
+            )
+        if self._done_at_reset:
+            raise RuntimeError(
+                "step: the episode ended at reset (its first attempt inserted or blew up the "
+                "simulation: info['done_at_reset'], inserted_start='report'); call reset() to "
+                "start the next one"
             )
         if self._done:
             raise RuntimeError(
@@ -431,6 +576,8 @@ class InsertionEnv(gym.Env):
             "unstable": bool(res.unstable) if res is not None else False,
             "failed": bool(failed),
             "done_at_reset": bool(self._done_at_reset),
+            "inserted_starts": int(self._inserted_starts),
+            "unstable_starts": int(self._unstable_starts),
         }
 
     @property

@@ -64,8 +64,16 @@ SUMMARY_FIELDS: tuple[str, ...] = (
 
 
 # --------------------------------------------------------------------------- config and plan
-# The env's arguments that ``make_env`` takes from the protocol's own fields.
-PROTOCOL_ENV_KWARGS = frozenset({"env", "objects", "obs_mode", "xy_range", "theta_range", "seed"})
+# The env's arguments that ``make_env`` takes from the protocol's own fields, and one the
+# protocol fixes: a sampled start that inserts at its first attempt (made in reset) is a success
+# with no action, as in the paper's protocol, not drawn again.
+PROTOCOL_ENV_KWARGS = frozenset(
+    {"env", "objects", "obs_mode", "xy_range", "theta_range", "seed", "inserted_start"}
+)
+INSERTED_START = "report"
+# The file of an evaluation's trials as they finish (``evaluate(journal=...)``): its first line
+# says what the evaluation is, each next line is one trial.
+TRIALS_JOURNAL = "trials.jsonl"
 
 
 @dataclass
@@ -95,7 +103,8 @@ class EvalConfig:
         if own:
             raise ValueError(
                 f"env_kwargs: {own} are set by the protocol (EvalConfig's env, objects, "
-                "xy_range, theta_range, seed, obs_mode); set those fields instead"
+                "xy_range, theta_range, seed, obs_mode; inserted_start is always "
+                f"{INSERTED_START!r}); set those fields instead"
             )
 
     def protocol(self) -> dict[str, Any]:
@@ -493,6 +502,9 @@ def make_env(obs_mode: str, config: EvalConfig) -> Any:
         xy_range=config.xy_range,
         theta_range=config.theta_range,
         seed=config.seed,
+        inserted_start=INSERTED_START,
+        # the TimeLimit never cuts a trial before the env's own truncation (tactinsert.env)
+        max_episode_steps=config.max_attempts,
         disable_env_checker=True,
         **kwargs,
     )
@@ -536,7 +548,12 @@ def run_trial(
     )
     ret = 0.0
     attempts = int(info.get("attempts", 0))  # the env makes the first attempt in reset
-    terminated = bool(info.get("success", False) or info.get("unstable", False))
+    # A start that inserted at that attempt is over (``done_at_reset``): never stepped.
+    terminated = bool(
+        info.get("success", False)
+        or info.get("unstable", False)
+        or info.get("done_at_reset", False)
+    )
     truncated = False
     while not (terminated or truncated or attempts >= config.max_attempts):
         obs, reward, terminated, truncated, info = env.step(_act(policy, obs, info))
@@ -586,6 +603,8 @@ def evaluate(
     chunk: int = 0,
     isolate: bool = False,
     cancel: Any = None,
+    journal: str | Path | None = None,
+    replace_other: bool = False,
 ) -> EvalResult:
     """Evaluate ``policy`` under the protocol; the env comes from ``env_factory(obs_mode, cfg)``.
 
@@ -606,6 +625,14 @@ def evaluate(
     ``cancel``: a ``threading.Event``; once set, a parallel evaluation stops its workers and
     raises KeyboardInterrupt (a background evaluation must not outlive a Ctrl-C). The workers
     ignore SIGINT themselves: the parent decides.
+
+    ``journal``: a file (``TRIALS_JOURNAL`` in the output folder) that receives each trial as it
+    finishes (each chunk, in parallel), fsync'd, so that a crash or Ctrl-C keeps what ran. If it
+    already holds trials of the same evaluation (policy name, protocol, source), only the
+    missing trials run and the result is the one an uninterrupted run gives; if it holds
+    another evaluation, ValueError before any trial runs, or with ``replace_other`` it is
+    deleted and this evaluation starts afresh (a folder the caller owns, where trials of another
+    checkpoint are stale). ``wall_s`` is this call's time.
     """
     cfg = config or EvalConfig()
     if workers < 1:
@@ -616,19 +643,29 @@ def evaluate(
     plans = [
         sample_trials(o, cfg.trials, cfg.seed, cfg.xy_range, cfg.theta_range) for o in cfg.objects
     ]
+    src = dict(source or {})
+    log = None if journal is None else TrialJournal(journal, pname, cfg, src, replace_other)
+    done = {} if log is None else log.done
+    todo = [(p, [i for i in range(cfg.trials) if (p.object, i) not in done]) for p in plans]
     t0 = time.perf_counter()
-    bar = _progress(len(plans) * cfg.trials, f"eval {pname}", progress)
+    bar = _progress(len(plans) * cfg.trials, f"eval {pname}", progress, initial=len(done))
     try:
-        if workers > 1 or isolate:
+        if not any(idx for _, idx in todo):
+            records: list[TrialRecord] = []
+        elif workers > 1 or isolate:
             records = _evaluate_parallel(
-                policy, pname, plans, cfg, obs_mode, factory, workers, chunk, bar, cancel
+                policy, pname, todo, cfg, obs_mode, factory, workers, chunk, bar, cancel, log
             )
         else:
             records = _evaluate_serial(
-                policy, pname, plans, cfg, obs_mode, factory, torch_threads, bar
+                policy, pname, todo, cfg, obs_mode, factory, torch_threads, bar, log
             )
     finally:
         bar.close()
+        if log is not None:
+            log.close()
+    order = {p.object: k for k, p in enumerate(plans)}
+    records = sorted([*done.values(), *records], key=lambda r: (order[r.object], r.trial))
     per_obj = [
         ObjectResult.from_trials(pname, p.object, [r for r in records if r.object == p.object])
         for p in plans
@@ -638,9 +675,93 @@ def evaluate(
         config=cfg,
         objects=per_obj,
         trials=records,
-        source=dict(source or {}),
+        source=src,
         wall_s=time.perf_counter() - t0,
     )
+
+
+class TrialJournal:
+    """The trials of one evaluation as they finish, in an ``atomic_io.AppendLog``: a first
+    line that says which evaluation it is (policy name, protocol, source), then one JSON line
+    per trial. ``done`` maps (object, trial) to the records found at opening."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        policy: str,
+        cfg: EvalConfig,
+        source: dict[str, Any],
+        replace_other: bool = False,
+    ) -> None:
+        self.log = atomic_io.AppendLog(path)
+        self.header = json.loads(
+            json.dumps(
+                {"policy": policy, "protocol": cfg.protocol(), "source": source},
+                default=_plain,
+            )
+        )
+        self.done: dict[tuple[str, int], TrialRecord] = {}
+        if not self.log.lines:
+            return
+        problem = None
+        try:
+            first = json.loads(self.log.lines[0])
+            records = [TrialRecord(**json.loads(line)) for line in self.log.lines[1:]]
+            theirs = first.get("evaluation") if isinstance(first, dict) else None
+            if theirs != self.header:
+                problem = (
+                    f"{self.log.path.parent} holds an evaluation with other arguments "
+                    f"({_differences(theirs, self.header)})"
+                )
+        except (json.JSONDecodeError, TypeError) as exc:
+            problem = f"{self.log.path}: not an evaluation's trials ({exc})"
+        if problem is not None and replace_other:
+            self.log.path.unlink()
+            self.log = atomic_io.AppendLog(path)
+            return
+        if problem is not None:
+            raise ValueError(f"{problem}; use another --out or delete it")
+        self.done = {(r.object, r.trial): r for r in records}
+
+    def add(self, records: Sequence[TrialRecord]) -> None:
+        lines = [json.dumps(asdict(r)) for r in records]
+        if not self.log.lines:
+            lines.insert(0, json.dumps({"evaluation": self.header}, sort_keys=True))
+            self.log.lines.append(lines[0])
+        self.log.append(lines)
+
+    def close(self) -> None:
+        self.log.close()
+
+
+def _plain(obj: Any) -> Any:
+    """A JSON form of what ``json`` cannot write (numpy values, dataclasses such as a
+    RewardConfig in ``env_kwargs``)."""
+    import dataclasses
+
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {type(obj).__name__: asdict(obj)}
+    return str(obj)
+
+
+def _differences(theirs: Any, ours: dict[str, Any]) -> str:
+    """Which settings differ, e.g. ``protocol.trials 20 there, 30 here``."""
+    if not isinstance(theirs, dict):
+        return "unreadable settings"
+    out = []
+    for key in sorted(set(theirs) | set(ours)):
+        a, b = theirs.get(key), ours.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [
+                f"{key}.{k} {a.get(k)!r} there, {b.get(k)!r} here"
+                for k in sorted(set(a) | set(b))
+                if a.get(k) != b.get(k)
+            ]
+        elif a != b:
+            out.append(f"{key} {a!r} there, {b!r} here")
+    return "; ".join(out)
 
 
 def _run_trials(
@@ -665,23 +786,30 @@ def _run_trials(
         )
 
 
+# What remains to run: each plan with the indices of its trials not run yet.
+Todo = Sequence[tuple[TrialPlan, list[int]]]
+
+
 def _evaluate_serial(
     policy: Any,
     pname: str,
-    plans: Sequence[TrialPlan],
+    todo: Todo,
     cfg: EvalConfig,
     obs_mode: str,
     factory: EnvFactory,
     torch_threads: int,
     bar: Any,
+    log: TrialJournal | None,
 ) -> list[TrialRecord]:
     restore_threads = _limit_torch_threads(torch_threads)
     env = factory(obs_mode, cfg)
     records: list[TrialRecord] = []
     try:
-        for plan in plans:
+        for plan, indices in todo:
             ok = 0
-            for n, rec in enumerate(_run_trials(env, policy, pname, plan, range(cfg.trials), cfg)):
+            for n, rec in enumerate(_run_trials(env, policy, pname, plan, indices, cfg)):
+                if log is not None:
+                    log.add([rec])
                 records.append(rec)
                 ok += rec.success
                 bar.update(1)
@@ -720,7 +848,7 @@ def _worker_run(task: tuple[TrialPlan, list[int]]) -> list[TrialRecord]:
 def _evaluate_parallel(
     policy: Any,
     pname: str,
-    plans: Sequence[TrialPlan],
+    todo: Todo,
     cfg: EvalConfig,
     obs_mode: str,
     factory: EnvFactory,
@@ -728,17 +856,17 @@ def _evaluate_parallel(
     chunk: int,
     bar: Any,
     cancel: Any = None,
+    log: TrialJournal | None = None,
 ) -> list[TrialRecord]:
     import multiprocessing as mp
     import os
 
     size = chunk if chunk > 0 else max(1, math.ceil(cfg.trials / (4 * workers)))
     tasks = [
-        (plan, list(range(i, min(i + size, cfg.trials))))
-        for plan in plans
-        for i in range(0, cfg.trials, size)
+        (plan, indices[i : i + size])
+        for plan, indices in todo
+        for i in range(0, len(indices), size)
     ]
-    order = {p.object: k for k, p in enumerate(plans)}
     records: list[TrialRecord] = []
     ctx = mp.get_context("spawn")
     # The children inherit these at start-up (one native and one OpenMP thread each); the
@@ -769,13 +897,14 @@ def _evaluate_parallel(
                 if cancel is not None and cancel.is_set():
                     raise KeyboardInterrupt("evaluation cancelled") from None
                 continue
+            if log is not None:
+                log.add(recs)
             records.extend(recs)
             bar.update(len(recs))
             done = sum(r.success for r in records)
             bar.set_postfix_str(f"{100.0 * done / len(records):.1f}%", refresh=False)
         pool.close()
         pool.join()
-    records.sort(key=lambda r: (order[r.object], r.trial))
     return records
 
 
@@ -791,6 +920,7 @@ def make_fake_env(obs_mode: str, config: EvalConfig) -> Any:
         xy_range=config.xy_range,
         theta_range=config.theta_range,
         seed=config.seed,
+        inserted_start=INSERTED_START,
     )
 
 
@@ -806,10 +936,17 @@ def _limit_torch_threads(n: int) -> Callable[[], None]:
     return lambda: torch.set_num_threads(before)
 
 
-def _progress(total: int, desc: str, enabled: bool) -> Any:
+def _progress(total: int, desc: str, enabled: bool, initial: int = 0) -> Any:
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit="trial", disable=not enabled, dynamic_ncols=True)
+    return tqdm(
+        total=total,
+        initial=initial,
+        desc=desc,
+        unit="trial",
+        disable=not enabled,
+        dynamic_ncols=True,
+    )
 
 
 # --------------------------------------------------------------------------- loading

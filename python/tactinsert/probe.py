@@ -154,6 +154,7 @@ def collect(cfg: ProbeConfig, progress: bool = False) -> dict[str, np.ndarray]:
         render_all_frames=cfg.render_all_frames,
         grasp=cfg.grasp,
         keep_rgb="observed",  # every mode's observation of the same attempts
+        inserted_start="report",  # every attempt is a first attempt, inserted or not
     )
     feats: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
     errors, obj_ids, blocked, truth, unstable, raw = [], [], [], [], [], []

@@ -4,7 +4,7 @@
 (written atomically after every step). A finished training is not run again; an interrupted
 one (a run folder with a checkpoint but not marked finished) continues with ``resume=True``; an
 evaluation is skipped when its ``summary.json`` exists for the same protocol and the same
-checkpoint (sha256). The quick mode is the ``make demo`` job: a reduced budget that also
+checkpoint (sha256), and an interrupted one runs only the trials it had not finished. The quick mode is the ``make demo`` job: a reduced budget that also
 evaluates the untrained bootstrap policy and prints RL*'s margin over it.
 
 Wall time only (never the table): ``workers`` evaluation processes, and ``overlap``, which
@@ -15,7 +15,8 @@ Layout of ``OUT``::
 
     reproduce.json        state: settings, finished steps, wall times
     runs/NAME/            one training run per policy (the trainer's folder)
-    eval/NAME/            trials.csv, summary.csv, summary.json, table.md per evaluated policy
+    eval/NAME/            trials.csv, summary.csv, summary.json, table.md per evaluated policy,
+                          and trials.jsonl, its trials as they finished (what a rerun resumes)
     table_i.md|csv|json   our Table I beside the paper's
     plots/*.png           learning curves, success, attempts, failure analysis
 """
@@ -34,6 +35,7 @@ from typing import Any
 
 from tactinsert import atomic_io, paper
 from tactinsert.evaluation import (
+    TRIALS_JOURNAL,
     EnvFactory,
     EvalConfig,
     EvalResult,
@@ -304,6 +306,8 @@ def reproduce(
                 workers=workers,
                 isolate=background,
                 cancel=cancel if background else None,
+                journal=edir / TRIALS_JOURNAL,  # an interrupted evaluation resumes its trials
+                replace_other=True,  # those of an earlier checkpoint of the row are stale
             )
         res.write(edir)
         state.mark_evaluated(

@@ -8,7 +8,11 @@ Real hardware implements the same methods; the truth fields are then ``None``.
 
 ``MujocoRobot`` simulates only the descent (the free lift and move are teleports): the hand is a
 mocap body driven down at ``DescentConfig.speed``; the object follows through the compliant
-grasp of ``tactinsert.scenes``.
+grasp of ``tactinsert.scenes``. Its truth: the attempt inserted when, at the end of the descent,
+the object's bottom outline (the catalogue footprint at its final 3-D pose, projected on the
+table) lies within the fixture's free region (``scenes.free_region``, up to
+``DescentConfig.entry_tolerance``) and its bottom reached ``DescentConfig.insert_depth`` below
+the fixture top: an object that misses the fixture and drops beside it is not inserted.
 """
 
 from __future__ import annotations
@@ -125,6 +129,12 @@ class DescentConfig:
     n_frames: int = 30  # tactile frames per sensor (60 fps over 0.5 s)
     n_ft: int = 120  # force/torque samples over the window
     insert_depth: float = 0.004  # m below the fixture top that counts as inserted
+    # m: how far the final bottom outline may reach beyond the fixture's faces and still count
+    # as inside the opening. MuJoCo's contacts are soft: an object that the grasp's spring
+    # presses against a face sinks into it a fraction of a millimetre before the contact force
+    # balances the push; an object that missed the fixture lies beyond its faces by at least
+    # the wall's thickness (scenes.WALL_THICKNESS, 30 mm).
+    entry_tolerance: float = 0.001
     slip_threshold: float = 0.0003  # m of slip in the grasp that the truth calls a slip
     gel_normal_stiffness: float = 12500.0  # N/m: grasp force -> initial gel indentation
     max_deflection: float = 0.02  # m; larger in-grasp motion flags the simulation unstable
@@ -144,9 +154,13 @@ class DescentRecord:
     deflection: np.ndarray | None = (
         None  # (F, 7) slip z, obj x, y, z, rx, ry, rz in the hand frame (sim)
     )
-    inserted: bool | None = None  # truth: the object reached the insertion depth
+    # truth: the object entered the opening (its final bottom outline inside the fixture's free
+    # region, within DescentConfig.entry_tolerance) and reached the insertion depth
+    inserted: bool | None = None
     slip_truth: bool | None = None  # truth: the object slipped in the grasp
     depth: float | None = None  # m, how far the object bottom went below the fixture top
+    # m, how far the final bottom outline reaches beyond the fixture's free region (<= 0 inside)
+    outside: float | None = None
     unstable: bool = False  # the simulation blew up (NaN, bad accelerations, wild deflection)
     physics_s: float = 0.0  # wall time of the physics
 
@@ -185,6 +199,9 @@ class _Compiled:
     ft_torque: int
     y_extent: tuple[float, float]  # object footprint's (min y, max y)
     vertices: np.ndarray  # (N, 3) the collision mesh's vertices in the object frame
+    outline: np.ndarray  # (K, 2) the object's bottom face outline, object frame
+    free_normals: np.ndarray  # (M, 2) the fixture's free region: free_normals @ p <= free_offsets
+    free_offsets: np.ndarray  # (M,) m
     grasp_height: float
 
 
@@ -237,6 +254,11 @@ class MujocoRobot:
                 )
 
             fp = objects.footprint(object_name)
+            # the bottom face: the footprint less the chamfer of the bottom edge
+            bottom = objects.footprint(object_name, offset=-float(spec.chamfer))
+            normals, offsets = scenes.free_region(
+                self.env, scenes.fixture_footprint(self.env, object_name)
+            )
             self._cache[key] = _Compiled(
                 model=model,
                 data=data,
@@ -262,6 +284,9 @@ class MujocoRobot:
                     objects.mesh(object_name, scenes.MESH_SEGMENTS)[0], dtype=np.float64
                 ),
                 grasp_height=gh,
+                outline=bottom,
+                free_normals=normals,
+                free_offsets=offsets,
             )
         return self._cache[key]
 
@@ -450,10 +475,13 @@ class MujocoRobot:
             for p in range(self.n_pads):
                 pad_poses[i, p] = pose7(pads_inv[p] @ t_hand_obj)
         grasp_pad = self.rest_pad_poses()
-        # object bottom (frame origin) world height at the end
-        t_w_body_end = transform(body_mat[-1].reshape(3, 3), body_pos[-1])
-        obj_z = float((t_w_body_end @ self._g_obj)[2, 3])
-        depth = scenes.FIXTURE_HEIGHT - obj_z
+        # the object's final pose: its bottom (frame origin) height, and its bottom outline in
+        # the xy plane against the fixture's free region (the world frame is the target frame)
+        t_w_obj = transform(body_mat[-1].reshape(3, 3), body_pos[-1]) @ self._g_obj
+        depth = scenes.FIXTURE_HEIGHT - float(t_w_obj[2, 3])
+        outline_xy = c.outline @ t_w_obj[:2, :2].T + t_w_obj[:2, 3]
+        outside = float((outline_xy @ c.free_normals.T - c.free_offsets).max())
+        entered = outside <= cfg.entry_tolerance
         ft_s = ft[ft_steps] - ft[0]  # tared on the first sample (free hanging, before contact)
         return DescentRecord(
             frame_times=(frame_steps + 1) * dt,
@@ -461,9 +489,10 @@ class MujocoRobot:
             grasp_pad_poses=grasp_pad,
             ft=ft_s,
             deflection=defl[frame_steps],
-            inserted=bool(depth >= cfg.insert_depth) and not unstable,
+            inserted=bool(depth >= cfg.insert_depth and entered) and not unstable,
             slip_truth=bool(slip > cfg.slip_threshold),
             depth=depth,
+            outside=outside,
             unstable=unstable,
             physics_s=physics_s,
         )

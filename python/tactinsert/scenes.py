@@ -38,8 +38,10 @@ within 5 mm and 10 degrees) insert at the first attempt, before any action, wher
 SL baseline inserted only 15 % of the cuboids in 15 attempts and its hole episodes took ~7
 attempts each (2000 attempts in 300 episodes); see docs/results.md.
 
-An attempt counts as inserted when the object's bottom goes ``DescentConfig.insert_depth``
-(4 mm) below the fixture top (see ``tactinsert.robot``). Because the grasp is compliant, an
+An attempt counts as inserted when the object entered the fixture's free region
+(``free_region``: its final bottom outline inside the hole's opening, or on the free side of
+the walls) and its bottom went ``DescentConfig.insert_depth`` below the fixture top (see
+``tactinsert.robot``). Because the grasp is compliant, an
 overlap of up to about 2 mm with an edge is pushed aside and slides in. Measured in the hole
 with a centred grasp (`side_gap` 1.5 mm, 1/960 s; error along one axis, 0.5 mm steps): x and y
 errors block from 3.5 mm for the cuboid, small bottle, charger and paper box, from 3.0 mm for
@@ -203,6 +205,50 @@ def fixture_boxes(
     return boxes
 
 
+def fixture_footprint(env: str, object_name: str) -> np.ndarray:
+    """The outline ``(K, 2)`` (m, counter-clockwise, object frame at zero error = world) that the
+    fixture of ``env`` is built from for ``object_name``: the footprint grown by
+    ``side_gap("hole")`` for the hole (the opening's outline), the plain footprint for the walls
+    (they sit ``side_gap(env)`` beyond its bounding box)."""
+    from tactinsert import objects
+
+    _check_env(env)
+    gap = side_gap(env) if env == "hole" else 0.0
+    return objects.footprint(object_name, offset=gap, n=HOLE_SEGMENTS)
+
+
+def free_region(env: str, footprint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The region of the xy plane that the fixture leaves open below its top, as half-planes
+    ``normals @ p <= offsets`` (``normals`` (M, 2) unit, ``offsets`` (M,), m).
+
+    ``footprint`` is what ``fixture_boxes`` takes (``fixture_footprint``): for the hole the
+    half-planes are the inner faces of the plate's boxes, one per edge of the outline (their
+    intersection is the opening, which needs a convex outline: every catalogue footprint is,
+    and a concave one is refused); for the walls, the wall faces."""
+    _check_env(env)
+    if env == "hole":
+        poly = _merge_collinear(footprint)
+        edges = np.roll(poly, -1, axis=0) - poly
+        turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1]
+        turns -= edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+        if (turns < 0.0).any():
+            raise ValueError("footprint: the hole's free region needs a convex outline")
+        t = edges / np.linalg.norm(edges, axis=1, keepdims=True)
+        normals = np.stack([t[:, 1], -t[:, 0]], axis=1)  # outward for a counter-clockwise outline
+        return normals, np.einsum("ij,ij->i", normals, poly)
+    c = side_gap(env)
+    xmin, ymin = footprint.min(axis=0)
+    xmax, ymax = footprint.max(axis=0)
+    normals, offsets = [(1.0, 0.0)], [xmax + c]
+    if env in ("corner_wall", "u_wall"):
+        normals.append((0.0, 1.0))
+        offsets.append(ymax + c)
+    if env == "u_wall":
+        normals.append((0.0, -1.0))
+        offsets.append(-(ymin - c))
+    return np.asarray(normals, dtype=np.float64), np.asarray(offsets, dtype=np.float64)
+
+
 def _joint(name: str, kind: str, axis: str, k: float, d: float, armature: float) -> str:
     return (
         f'<joint name="{name}" type="{kind}" axis="{axis}" stiffness="{k:.6g}" damping="{d:.6g}" '
@@ -220,8 +266,7 @@ def mjcf(spec: SceneSpec) -> str:
         raise ValueError(f"physics.cone: expected 'elliptic' or 'pyramidal', got {ph.cone!r}")
     obj = objects.get_object(spec.object)
     verts, faces = objects.mesh(spec.object, segments=MESH_SEGMENTS)
-    gap = side_gap(spec.env) if spec.env == "hole" else 0.0
-    fp = objects.footprint(spec.object, offset=gap, n=HOLE_SEGMENTS)
+    fp = fixture_footprint(spec.env, spec.object)
     gh = float(obj.grasp_height)
     m = ph.object_mass
     w, dpt, hgt = float(obj.width), float(obj.depth), float(obj.height)

@@ -16,6 +16,7 @@ The model itself is in Rust (``contact_sim``; see ``crates/contact_sim/README.md
 from __future__ import annotations
 
 import dataclasses
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,6 +27,25 @@ from tactinsert import _native
 from tactinsert.objects import get_object, mesh
 
 _RGB = tuple[float, float, float]
+
+U64_MAX = 2**64 - 1
+"""The largest seed or noise key (the native code takes them as unsigned 64-bit integers)."""
+
+
+def int_arg(name: str, value: Any, lo: int = 0, hi: int = U64_MAX) -> int:
+    """``value`` as an int in ``[lo, hi]`` (an int or numpy integer, not a float or bool);
+    TypeError or ValueError naming ``name`` and the range otherwise."""
+    if isinstance(value, bool | float | np.bool_):
+        raise TypeError(f"{name}: expected an integer in [{lo}, {hi}], got {value!r}")
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise TypeError(
+            f"{name}: expected an integer in [{lo}, {hi}], got {type(value).__name__}"
+        ) from None
+    if not lo <= v <= hi:
+        raise ValueError(f"{name}: expected an integer in [{lo}, {hi}], got {v}")
+    return v
 
 
 @dataclass
@@ -172,9 +192,12 @@ class Acquisition:
 
 
 def _as_poses(name: str, a: Any, ndim: int) -> np.ndarray:
-    arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    want = "(F, P, 7)" if ndim == 3 else "(P, 7)"
+    try:
+        arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{name}: expected an array {want} of numbers, got {e}") from None
     if arr.ndim != ndim or arr.shape[-1] != 7:
-        want = "(F, P, 7)" if ndim == 3 else "(P, 7)"
         raise ValueError(
             f"{name}: expected shape {want} [x, y, z, qw, qx, qy, qz], got {arr.shape}"
         )
@@ -192,7 +215,8 @@ class GelSlimSim:
 
     def __init__(self, config: SensorConfig | None = None, seed: int = 0) -> None:
         config = config or SensorConfig()
-        self._setup(config, int(seed), _native.GelSlimRenderer(config.to_native(), int(seed)))
+        seed = int_arg("seed", seed)
+        self._setup(config, seed, _native.GelSlimRenderer(config.to_native(), seed))
 
     def _setup(self, config: SensorConfig, seed: int, renderer: Any) -> None:
         self.config = config
@@ -205,8 +229,9 @@ class GelSlimSim:
         """A sim of the same config with another seed: the same frames as
         ``GelSlimSim(self.config, seed)``, built in about 1 ms instead of 20 (only the noise
         depends on the seed; the lit background and the sprites are copied)."""
+        seed = int_arg("seed", seed)
         sim = object.__new__(GelSlimSim)
-        sim._setup(self.config, int(seed), self._r.reseeded(int(seed)))
+        sim._setup(self.config, seed, self._r.reseeded(seed))
         return sim
 
     @property
@@ -235,7 +260,7 @@ class GelSlimSim:
         """The no-contact frame, (H, W, 3) uint8; ``key`` picks the noise."""
         h, w = self.image_size
         out = np.empty((h, w, 3), np.uint8)
-        self._r.reference_frame(int(key), out)
+        self._r.reference_frame(int_arg("key", key), out)
         return out
 
     def render(
@@ -309,15 +334,19 @@ class GelSlimSim:
         poses = _as_poses("poses", poses, 3)
         f, p = poses.shape[:2]
         grasp_poses = _as_poses("grasp_poses", grasp_poses, 2)
-        keep_a = np.asarray(keep, dtype=np.int64).reshape(-1)
+        keep_in = np.asarray(keep)
+        if keep_in.size and not np.issubdtype(keep_in.dtype, np.integer):
+            raise TypeError(f"keep: expected integer frame indices, got dtype {keep_in.dtype}")
+        keep_a = keep_in.astype(np.int64).reshape(-1)
         h, w = self.image_size
         shape = (len(keep_a) if keep_full else 0, p, h, w, 3)
-        if out is None or out.shape != shape:
+        if not isinstance(out, np.ndarray) or out.dtype != np.uint8 or out.shape != shape:
             out = np.empty(shape, np.uint8)
         small = None
+        small_factor = int_arg("small_factor", small_factor, 0, min(h, w))
         if small_factor:
-            k = int(small_factor)
-            if k <= 0 or h % k or w % k:
+            k = small_factor
+            if h % k or w % k:
                 raise ValueError(f"small_factor: expected a divisor of {h}x{w}, got {k}")
             small = np.empty((len(keep_a), p, h // k, w // k, 3), np.uint8)
         markers = np.empty((f, p, self.n_markers, 2), np.float32)
@@ -336,7 +365,7 @@ class GelSlimSim:
             stats,
             parallel,
             small,
-            int(small_factor),
+            small_factor,
         )
         acq = self._acquisition(object_name, key, out, markers, stats)
         acq.rgb_small = small
@@ -346,7 +375,7 @@ class GelSlimSim:
     def _next_key(self, n: int, noise_key: int | None) -> int:
         """The noise key of the next ``n`` frames (or ``noise_key``, which takes none)."""
         if noise_key is not None:
-            return int(noise_key)
+            return int_arg("noise_key", noise_key)
         key = self._key
         self._key += n
         return key

@@ -312,14 +312,18 @@ class SimGelSlimPair:
         small_factor: int = 0,
         keep_full: bool = True,
     ) -> None:
-        from tactinsert.sensor_model import GelSlimSim
+        from tactinsert.sensor_model import GelSlimSim, int_arg
 
         self.parallel = parallel
         self.config = config
         self.tracker_config = tracker_config
         self.detector = detector or BlockedDetector()
-        self.keep_rgb = None if keep_rgb is None else tuple(int(i) for i in keep_rgb)
-        self.small_factor = int(small_factor)
+        self.keep_rgb = (
+            None
+            if keep_rgb is None
+            else tuple(int_arg("keep_rgb", i, 0, 2**63 - 1) for i in keep_rgb)
+        )
+        self.small_factor = int_arg("small_factor", small_factor, 0, 2**31 - 1)
         self.keep_full = bool(keep_full)
         self.sim = GelSlimSim(config, seed=seed)
         self._object: str | None = None
@@ -440,14 +444,18 @@ class ReplaySensor:
         fps: float = 60.0,
         detector: BlockedDetector | None = None,
     ) -> None:
+        from tactinsert.sensor_model import int_arg
+
         f = np.asarray(frames)
         if f.ndim != 5 or f.shape[-1] != 3 or f.dtype != np.uint8 or f.shape[0] < 2:
             raise ValueError(
                 f"frames: expected (N >= 2, P, H, W, 3) uint8, got {f.shape} {f.dtype}"
             )
+        if not isinstance(fps, int | float | np.integer | np.floating) or not 0 < fps < np.inf:
+            raise ValueError(f"fps: expected a finite number > 0, got {fps!r}")
         self.frames = f
         self.n_pads = int(f.shape[1])
-        self.frames_per_read = int(frames_per_read)
+        self.frames_per_read = int_arg("frames_per_read", frames_per_read, 1, 2**31 - 1)
         self.tracker_config = tracker_config
         self.fps = float(fps)
         self.detector = detector or BlockedDetector()

@@ -144,6 +144,10 @@ class MarkerTracker:
         cls, frame: np.ndarray, config: TrackerConfig | None = None
     ) -> MarkerTracker:
         """Detects the markers of ``frame`` ((H, W, 3) or (H, W) uint8) and builds the grid."""
+        if config is not None and not isinstance(config, TrackerConfig):
+            raise TypeError(
+                f"config: expected a TrackerConfig or None, got {type(config).__name__}"
+            )
         config = config or TrackerConfig()
         frame = _frames_array(frame, "frame", (2, 3))
         core = _native.MarkerTrackerCore.from_reference(frame, config.to_native())
@@ -175,7 +179,8 @@ class MarkerTracker:
         return int(self._core.n_markers)
 
     def track(self, frames: np.ndarray) -> TrackResult:
-        """Tracks frames (F, H, W, 3) or (F, H, W) uint8, starting from the reference."""
+        """Tracks frames (F, H, W, 3) or (F, H, W) uint8, starting from the reference; a single
+        frame (H, W, 3) is a ValueError (``frame[None]`` is a sequence of one)."""
         frames = _frames_array(frames, "frames", (3, 4))
         return TrackResult._from_native(self._core.track(frames))
 
@@ -210,6 +215,13 @@ def track_acquisition(frames: np.ndarray, trackers: Sequence[MarkerTracker]) -> 
     parallel in Rust (sensors on their own threads, per-frame analysis across all), GIL
     released. Returns one TrackResult per sensor."""
     frames = _frames_array(frames, "frames", (4, 5))
+    if isinstance(trackers, MarkerTracker) or not isinstance(trackers, Sequence):
+        raise TypeError(
+            f"trackers: expected a sequence of MarkerTracker, got {type(trackers).__name__}"
+        )
+    for k, t in enumerate(trackers):
+        if not isinstance(t, MarkerTracker):
+            raise TypeError(f"trackers: item {k} is a {type(t).__name__}, not a MarkerTracker")
     cores = [t._core for t in trackers]
     return [TrackResult._from_native(d) for d in _native.track_acquisition(frames, cores)]
 

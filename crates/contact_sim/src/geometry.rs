@@ -622,7 +622,10 @@ mod tests {
         for j in 0..g.ny {
             for i in off..off + g.ny {
                 let (da, db) = (a[j * g.nx + i], b[(i - off) * g.nx + (g.nx - 1 - off - j)]);
-                assert!((da - db).abs() < 1e-8, "cell ({i}, {j}): {da} vs {db}");
+                // Two rasterisations (by columns, by rows) of depths <= 1 mm stored as float32:
+                // 4 ulps of 1 mm.
+                let tol = 4.0 * f32::EPSILON * 1e-3;
+                assert!((da - db).abs() <= tol, "cell ({i}, {j}): {da} vs {db}");
                 inside += (da > 0.0) as usize;
             }
         }
@@ -698,8 +701,12 @@ mod tests {
                     let z = m.lower_surface_z(&pose, x, y);
                     let expect = z.map(|z| (-z).max(0.0)).unwrap_or(0.0);
                     let v = depth[j * g.nx + i] as f64;
+                    // The rasteriser against parry's ray casts, another algorithm whose own
+                    // accuracy is far coarser than float32 rounding: the bound is a
+                    // twentieth of a 39 um pixel instead, 2 um.
+                    let tol = 2e-6;
                     assert!(
-                        (v - expect).abs() < 2e-6,
+                        (v - expect).abs() <= tol,
                         "{name} ({i},{j}): {v} vs {expect}"
                     );
                     if expect > 0.0 {

@@ -767,6 +767,8 @@ mod tests {
                 ]);
             }
         }
+        // floor is exact in IEEE arithmetic, so every implementation gives the same float, and
+        // wave_v and wave then run the same operations on it: exact comparisons.
         for x in xs {
             assert_eq!(floor_exact(x), x.floor(), "{x}");
             assert_eq!(floor_exact(x), fast_floor(x), "{x}");
@@ -776,11 +778,15 @@ mod tests {
 
     #[cfg(target_arch = "x86_64")]
     #[test]
+    #[cfg_attr(not(host_avx2), ignore = "needs a CPU with AVX2")]
     fn hash2_avx2_is_hash2() {
         use std::arch::x86_64::*;
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            return;
-        }
+        // Ignored where the build found no AVX2; run anyway (--ignored), it stops here
+        // instead of executing AVX2 instructions.
+        assert!(
+            std::arch::is_x86_feature_detected!("avx2"),
+            "this CPU has no AVX2"
+        );
         let big = (1i64 << 51) - 1;
         let mut vals: Vec<i64> = vec![
             0,
@@ -808,6 +814,8 @@ mod tests {
                 );
                 _mm256_storeu_pd(got.as_mut_ptr(), h);
             }
+            // 64-bit integer arithmetic converted once to f64: nothing rounds differently, so
+            // the bits must agree.
             for l in 0..4 {
                 assert_eq!(
                     got[l].to_bits(),
@@ -875,6 +883,7 @@ mod tests {
                 &mut TextureRow::default(),
                 &mut part,
             );
+            // The same kernel on a part of the row: exact.
             for (k, v) in part.iter().enumerate() {
                 assert_eq!(
                     v.to_bits(),
@@ -897,6 +906,10 @@ mod tests {
                 } else {
                     0.0
                 };
+                // Exact although the row pass is another implementation: it runs the per-cell
+                // float operations in the same order (Rust contracts nothing into FMA), and the
+                // texture hashes floor(p), which one ulp can change entirely, so a tolerance
+                // would hide a real mismatch rather than absorb rounding.
                 assert_eq!(out[k].to_bits(), want.to_bits(), "{} cell {k}", spec.name);
                 nonzero += (want != 0.0) as usize;
             }

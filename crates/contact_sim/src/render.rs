@@ -85,6 +85,8 @@ static RENDERER_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64
 /// frame with the same pose as the previous one only redraws the noise and markers.
 pub struct Scratch {
     last: Option<LastFrame>,
+    /// `emit_patch` takes the AVX2 path (x86-64 only; always false elsewhere).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     emit_simd: bool,
     /// The frame is written with ordinary stores (it is read again at once, from cache)
     /// instead of streamed to memory (`Scratch::set_cached_output`).
@@ -148,8 +150,10 @@ pub struct Renderer {
     sprite_bytes: Vec<u8>,
     sprite_spans: Vec<(u16, u16)>,
     /// The same factors, each sprite row padded with 255 (factor 1: the pixel unchanged) to
-    /// `sprite_row` bytes, a multiple of 32, for the fixed-width SIMD stamp.
+    /// `sprite_row` bytes, a multiple of 32, for the fixed-width SIMD stamp (x86-64 only).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     sprite_rows: Vec<u8>,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     sprite_row: usize,
     sprite_w: usize,
     sprite_h: usize,
@@ -824,6 +828,7 @@ impl Renderer {
         let (ya, yb) = (ya as i64, yb as i64);
         #[cfg(target_arch = "x86_64")]
         let simd = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(target_arch = "x86_64")]
         let sr = self.sprite_row;
         for m in placed {
             let (x0, y0) = (m.x0 as i64, m.y0 as i64);
@@ -1297,6 +1302,7 @@ impl Renderer {
         }
         // grid_step 4: every run is the full one (4 columns, weights 1, 3, 5, 7 eighths) and
         // run q covers output values 12 q .. 12 q + 12 from cells i0 + q and i0 + q + 1.
+        #[cfg(target_arch = "x86_64")]
         let all_full = s.runs.iter().enumerate().all(|(q, &(i, t0, n))| {
             n == 4
                 && t0 as usize == 4 * q
@@ -1338,6 +1344,7 @@ impl Renderer {
         if setup {
             self.emit_setup(r, s, px0, px1);
         }
+        #[cfg(target_arch = "x86_64")]
         let simd = s.emit_simd;
         // Horizontal interpolation of one cell row into a pixel row buffer (1/8 levels).
         let expand = |j: usize,
@@ -1515,10 +1522,14 @@ mod tests {
 
     #[cfg(target_arch = "x86_64")]
     #[test]
+    #[cfg_attr(not(host_avx2), ignore = "needs a CPU with AVX2")]
     fn simd_kernels_match_the_scalar_arithmetic() {
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            return;
-        }
+        // Ignored where the build found no AVX2; run anyway (--ignored), it stops here
+        // instead of executing AVX2 instructions.
+        assert!(
+            std::arch::is_x86_feature_detected!("avx2"),
+            "this CPU has no AVX2"
+        );
         let mut st = 7u64;
         for runs in [1usize, 2, 5, 159] {
             // Shading changes within +-2040 (1/8 levels), the extremes included.
@@ -1571,6 +1582,7 @@ mod tests {
             // SAFETY: AVX2 detected above; every input holds n values.
             let done = unsafe { levels_avx2(&mut out, [&g[0], &g[1]], [&dc[0], &dc[1], &dc[2]]) };
             assert_eq!(done, n / 8 * 8);
+            // Float-to-i16 truncation of the same inputs, no arithmetic: exact.
             for k in 0..done {
                 let flat = g[0][k] == 0.0 && g[1][k] == 0.0;
                 for c in 0..3 {

@@ -305,6 +305,8 @@ fn no_contact_frame_is_the_reference_frame() {
     let mut reference = vec![0u8; r.frame_len()];
     r.reference_frame(9, &mut reference);
     assert!(!f.stats.contact);
+    // Exact: without contact the render draws the background and the markers at their rest
+    // positions with the code of reference_frame; depth and shear stay unwritten zeros.
     assert_eq!(f.rgb, reference);
     assert!(f.depth.iter().all(|&v| v == 0.0) && f.shear.iter().all(|&v| v == 0.0));
 }

@@ -783,7 +783,7 @@ mod tests {
     }
 
     /// The banded, vectorised refine gives the block means of the pixel-by-pixel definition
-    /// exactly, on noise (many ink blocks) and on a synthetic marker frame, partial blocks too.
+    /// (to rounding), on noise (many ink blocks) and on a synthetic marker frame, partial blocks too.
     #[test]
     fn refine_matches_pixel_by_pixel() {
         let synth = crate::synth::SynthConfig::default();
@@ -802,10 +802,13 @@ mod tests {
                     let mut defined = 0;
                     for (k, &v) in want.iter().enumerate() {
                         if !v.is_nan() {
-                            assert_eq!(
-                                v.to_bits(),
-                                got.values[k].to_bits(),
-                                "{w}x{h} block {block} k {k}"
+                            // Two implementations (per block vs per pixel) of a mean of at most
+                            // block^2 intensities <= 255: |error| <= block^2 eps32 * 255.
+                            let tol = (block * block) as f32 * f32::EPSILON * 255.0;
+                            assert!(
+                                (v - got.values[k]).abs() <= tol,
+                                "{w}x{h} block {block} k {k}: {v} vs {}",
+                                got.values[k]
                             );
                             defined += 1;
                         }
@@ -862,8 +865,16 @@ mod tests {
             };
             let maxed = filt(&means, |v| v.iter().cloned().fold(0.0, f32::max));
             let values = filt(&maxed, |v| v.iter().sum::<f32>() / v.len() as f32);
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&bg.values), bits(&values), "{w}x{h} block {block}");
+            // The fast path against the filters by hand: block means, then a mean of at most 9
+            // of them (<= 255), so |error| <= (9 + 2) eps32 * 255.
+            let tol = 11.0 * f32::EPSILON * 255.0;
+            for (k, (a, b)) in bg.values.iter().zip(&values).enumerate() {
+                assert!(
+                    (a - b).abs() <= tol,
+                    "{w}x{h} block {block} cell {k}: {a} vs {b}"
+                );
+            }
+            assert_eq!(bg.values.len(), values.len());
             let mut coarse = Vec::new();
             let mut fast = vec![0u16; w];
             let mut plain = vec![0u16; w];

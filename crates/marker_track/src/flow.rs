@@ -5,6 +5,8 @@ use crate::knn::PointGrid;
 /// Inverse-distance interpolation weights from reference markers to the cells of a regular
 /// grid over the image: for each cell, `k` (marker index, weight) pairs.
 #[derive(Debug, Clone)]
+// The transposed copies serve the x86-64 AVX2 path only; elsewhere they are unread.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub struct FlowInterp {
     pub rows: usize,
     pub cols: usize,
@@ -282,7 +284,7 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
 mod tests {
     use super::*;
 
-    /// The vectorised resampling equals the scalar one bit for bit, for random markers,
+    /// The vectorised resampling equals the scalar one (to rounding), for random markers,
     /// displacements and lost markers, grids of every size (padding), and all markers lost.
     #[test]
     fn resample_matches_scalar() {
@@ -300,12 +302,15 @@ mod tests {
                 let mut b = vec![1f32; rows * cols * 2];
                 fi.resample_scalar(&disp, &tracked, [0.25, -0.5], &mut a);
                 fi.resample(&disp, &tracked, [0.25, -0.5], &mut b);
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(
-                    bits(&a),
-                    bits(&b),
-                    "{rows}x{cols} k {k} m {m} trial {trial}"
-                );
+                // Two implementations (AVX2 gathers vs scalar loop): a weighted mean of k f32
+                // products of displacements up to 10 px, so |error| <= (2k + 2) eps32 * 10 px.
+                let tol = (2 * k + 2) as f32 * f32::EPSILON * 10.0;
+                for (c, (x, y)) in a.iter().zip(&b).enumerate() {
+                    assert!(
+                        (x - y).abs() <= tol,
+                        "{rows}x{cols} k {k} m {m} trial {trial} value {c}: {x} vs {y}"
+                    );
+                }
             }
         }
     }

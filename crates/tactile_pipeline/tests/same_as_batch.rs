@@ -13,6 +13,8 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
+/// Bit-identical: the fused loop and the batch run the same per-frame render and track kernels
+/// in one process, only in another order.
 fn assert_same(a: &TrackOutput, b: &TrackOutput) {
     assert_eq!(bits(&a.positions), bits(&b.positions));
     assert_eq!(a.tracked, b.tracked);

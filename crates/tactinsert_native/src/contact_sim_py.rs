@@ -14,8 +14,10 @@ use pyo3::exceptions::PyTypeError;
 
 use crate::validate;
 
-fn lookup(name: &str) -> PyResult<objects::ObjectSpec> {
-    objects::get_object(name).map_err(|e| PyValueError::new_err(format!("name: {e}")))
+fn lookup(name: validate::Arg<String>) -> PyResult<(objects::ObjectSpec, String)> {
+    let name = name.get("name", "an object name (str)")?;
+    let o = objects::get_object(&name).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
+    Ok((o, name))
 }
 
 /// The catalogue as a list of dicts (lengths in metres), training objects first.
@@ -42,19 +44,19 @@ fn object_catalogue<'py>(py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
 
 /// Convex footprint outline (K, 2) of `name`, grown by `offset` metres, counter-clockwise.
 #[pyfunction]
-#[pyo3(signature = (name, offset=0.0, n=64))]
+#[pyo3(
+    signature = (name, offset=validate::Arg::of(0.0), n=validate::Int::of(64)),
+    text_signature = "(name, offset=0.0, n=64)"
+)]
 fn object_footprint<'py>(
     py: Python<'py>,
-    name: &str,
-    offset: f64,
-    n: i64,
+    name: validate::Arg<String>,
+    offset: validate::Arg<f64>,
+    n: validate::Int,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let o = lookup(name)?;
-    if !offset.is_finite() {
-        return Err(PyValueError::new_err(format!(
-            "offset: expected a finite value, got {offset}"
-        )));
-    }
+    let (o, name) = lookup(name)?;
+    // Offsets beyond a metre are no footprint of a gripped object.
+    let offset = validate::float_in("offset", offset, -1.0, 1.0)?;
     // Shrinking is exact down to the smallest radius of curvature of the outline.
     let min_offset = match o.core {
         objects::Core::Ellipse { a, b } => -(a.min(b).powi(2) / a.max(b)),
@@ -65,12 +67,10 @@ fn object_footprint<'py>(
             "offset: must be >= {min_offset} for {name} (minus its corner radius), got {offset}"
         )));
     }
-    if !(8..=100_000).contains(&n) {
-        return Err(PyValueError::new_err(format!(
-            "n: expected 8 <= n <= 100000, got {n}"
-        )));
-    }
-    let f = o.footprint(offset, n as usize);
+    let n = validate::usize_in("n", n, 8, 100_000)?;
+    let f = validate::guarded("object_footprint", "offset", || {
+        Ok::<_, String>(o.footprint(offset, n))
+    })?;
     let flat: Vec<f64> = f.iter().flat_map(|p| [p[0], p[1]]).collect();
     let a = Array2::from_shape_vec((f.len(), 2), flat)
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -81,15 +81,20 @@ type MeshArrays<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<i32>>);
 
 /// Closed convex triangle mesh of `name`: vertices (N, 3) float64 m, faces (M, 3) int32.
 #[pyfunction]
-#[pyo3(signature = (name, segments=128))]
-fn object_mesh<'py>(py: Python<'py>, name: &str, segments: i64) -> PyResult<MeshArrays<'py>> {
-    let o = lookup(name)?;
-    if !(8..=4096).contains(&segments) {
-        return Err(PyValueError::new_err(format!(
-            "segments: expected 8 <= segments <= 4096, got {segments}"
-        )));
-    }
-    let (v, f) = o.mesh_with(segments as usize);
+#[pyo3(
+    signature = (name, segments=validate::Int::of(128)),
+    text_signature = "(name, segments=128)"
+)]
+fn object_mesh<'py>(
+    py: Python<'py>,
+    name: validate::Arg<String>,
+    segments: validate::Int,
+) -> PyResult<MeshArrays<'py>> {
+    let (o, _) = lookup(name)?;
+    let segments = validate::usize_in("segments", segments, 8, 4096)?;
+    let (v, f) = validate::guarded("object_mesh", "segments", || {
+        Ok::<_, String>(o.mesh_with(segments))
+    })?;
     let vflat: Vec<f64> = v.iter().flat_map(|p| *p).collect();
     let fflat: Vec<i32> = f.iter().flat_map(|t| t.map(|i| i as i32)).collect();
     let va = Array2::from_shape_vec((v.len(), 3), vflat)
@@ -99,31 +104,49 @@ fn object_mesh<'py>(py: Python<'py>, name: &str, segments: i64) -> PyResult<Mesh
     Ok((va.into_pyarray(py), fa.into_pyarray(py)))
 }
 
+/// A finite config number (`SensorConfig::validate` checks each field's own range).
 fn get_f64(key: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
-    v.extract::<f64>()
-        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected a number")))
+    let Ok(x) = v.extract::<validate::Arg<f64>>();
+    validate::float_in(&format!("config[{key:?}]"), x, -f64::MAX, f64::MAX)
 }
 
+/// A config count (pixels, steps; `SensorConfig::validate` checks each field's own range).
 fn get_usize(key: &str, v: &Bound<'_, PyAny>) -> PyResult<usize> {
-    v.extract::<usize>()
-        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected a non-negative int")))
+    let Ok(x) = v.extract::<validate::Int>();
+    validate::usize_in(&format!("config[{key:?}]"), x, 0, u32::MAX as usize)
 }
 
 fn get3(key: &str, v: &Bound<'_, PyAny>) -> PyResult<[f64; 3]> {
-    let t: Vec<f64> = v
-        .extract()
-        .map_err(|_| PyTypeError::new_err(format!("config[{key:?}]: expected 3 numbers")))?;
-    t.try_into()
-        .map_err(|_| PyValueError::new_err(format!("config[{key:?}]: expected 3 numbers")))
+    let bad = || {
+        PyTypeError::new_err(format!(
+            "config[{key:?}]: expected 3 numbers, got {}",
+            validate::describe(v)
+        ))
+    };
+    let t: Vec<Bound<'_, PyAny>> = v.extract().map_err(|_| bad())?;
+    if t.len() != 3 {
+        return Err(PyValueError::new_err(format!(
+            "config[{key:?}]: expected 3 numbers, got {}",
+            t.len()
+        )));
+    }
+    let mut out = [0.0; 3];
+    for (o, x) in out.iter_mut().zip(&t) {
+        *o = get_f64(key, x)?;
+    }
+    Ok(out)
 }
 
 /// Builds the Rust config from a dict of overrides (unknown keys are an error).
 fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
     let mut c = SensorConfig::default();
     for (k, v) in d.iter() {
-        let key: String = k
-            .extract()
-            .map_err(|_| PyTypeError::new_err("config: keys must be str"))?;
+        let key: String = k.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "config: keys must be str, got {}",
+                validate::describe(&k)
+            ))
+        })?;
         match key.as_str() {
             "image_width" => c.image_width = get_usize(&key, &v)?,
             "image_height" => c.image_height = get_usize(&key, &v)?,
@@ -135,9 +158,8 @@ fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
             "shear_step" => c.shear_step = get_usize(&key, &v)?,
             "marker_pitch" => c.marker_pitch = get_f64(&key, &v)?,
             "marker_style" => {
-                let s: String = v.extract().map_err(|_| {
-                    PyTypeError::new_err("config[\"marker_style\"]: expected 'double' or 'single'")
-                })?;
+                let Ok(s) = v.extract::<validate::Arg<String>>();
+                let s = s.get("config[\"marker_style\"]", "'double' or 'single'")?;
                 c.marker_style = match s.as_str() {
                     "double" => MarkerStyle::Double,
                     "single" => MarkerStyle::Single,
@@ -153,9 +175,8 @@ fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
             "marker_edge" => c.marker_edge = get_f64(&key, &v)?,
             "marker_darkness" => c.marker_darkness = get_f64(&key, &v)?,
             "light_colors" => {
-                let rows: Vec<Bound<'_, PyAny>> = v.extract().map_err(|_| {
-                    PyTypeError::new_err("config[\"light_colors\"]: expected 3 RGB triples")
-                })?;
+                let Ok(rows) = v.extract::<validate::Arg<Vec<Bound<'_, PyAny>>>>();
+                let rows = rows.get("config[\"light_colors\"]", "3 RGB triples")?;
                 if rows.len() != 3 {
                     return Err(PyValueError::new_err(
                         "config[\"light_colors\"]: expected 3 RGB triples",
@@ -253,7 +274,9 @@ pub(crate) fn poses_from<'py>(
     let a = validate::array_of::<f64>(name, "float64", obj)?;
     let shape = a.shape().to_vec();
     validate::shape_is(name, &shape, expected)?;
-    let r = a.readonly();
+    let r = a
+        .try_readonly()
+        .map_err(|e| validate::borrow_error(name, e))?;
     validate::c_contiguous(name, &r)?;
     let flat = r.as_slice().map_err(validate::value_error)?;
     validate::finite(name, flat)?;
@@ -295,23 +318,35 @@ pub(crate) struct PyRenderer {
 #[pymethods]
 impl PyRenderer {
     #[new]
-    #[pyo3(signature = (config=None, seed=0))]
-    fn new(config: Option<&Bound<'_, PyDict>>, seed: u64) -> PyResult<Self> {
+    #[pyo3(
+        signature = (config=None, seed=validate::Int::of(0)),
+        text_signature = "(config=None, seed=0)"
+    )]
+    fn new(
+        config: Option<validate::Arg<Bound<'_, PyDict>>>,
+        seed: validate::Int,
+    ) -> PyResult<Self> {
         let cfg = match config {
-            Some(d) => config_from_dict(d)?,
+            Some(d) => {
+                config_from_dict(&d.get("config", "a dict of SensorConfig fields or None")?)?
+            }
             None => SensorConfig::default(),
         };
-        let inner =
-            Renderer::new(cfg, seed).map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
+        let seed = validate::u64_arg("seed", seed)?;
+        let inner = validate::guarded("GelSlimRenderer", "config", || Renderer::new(cfg, seed))?;
         Ok(PyRenderer { inner })
     }
 
     /// The renderer of the same config with another seed (only the noise is recomputed; the
     /// same frames as a new renderer of that config and seed).
-    fn reseeded(&self, py: Python<'_>, seed: u64) -> PyRenderer {
-        PyRenderer {
-            inner: py.detach(|| self.inner.reseeded(seed)),
-        }
+    fn reseeded(&self, py: Python<'_>, seed: validate::Int) -> PyResult<PyRenderer> {
+        let seed = validate::u64_arg("seed", seed)?;
+        let inner = py.detach(|| {
+            validate::guarded("GelSlimRenderer.reseeded", "seed", || {
+                Ok::<_, String>(self.inner.reseeded(seed))
+            })
+        })?;
+        Ok(PyRenderer { inner })
     }
 
     /// (height, width) of the frames.
@@ -355,14 +390,19 @@ impl PyRenderer {
     fn reference_frame(
         &self,
         py: Python<'_>,
-        frame_key: u64,
+        frame_key: validate::Int,
         out: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
+        let frame_key = validate::u64_arg("frame_key", frame_key)?;
         let (h, w) = self.image_size();
         let mut rw = writable::<u8>("out", "uint8", out, &[h, w, 3])?;
         let buf = rw.as_slice_mut().map_err(validate::value_error)?;
-        py.detach(|| self.inner.reference_frame(frame_key, buf));
-        Ok(())
+        py.detach(|| {
+            validate::guarded("GelSlimRenderer.reference_frame", "out", || {
+                self.inner.reference_frame(frame_key, buf);
+                Ok::<_, String>(())
+            })
+        })
     }
 
     /// Renders F x P frames of `object` into preallocated arrays, the GIL released.
@@ -372,27 +412,35 @@ impl PyRenderer {
     /// centroid_x, centroid_y, max_depth, normal_force, slip_fraction, slip]; optional
     /// depth_out (F, P, gh, gw) float32, mask_out (F, P, gh, gw) uint8,
     /// shear_out (F, P, sh, sw, 2) float32. Frame (f, p) uses noise key `key_base + f * P + p`.
-    #[pyo3(signature = (object, poses, grasp_poses, key_base, rgb_out, markers_out, stats_out,
-                        depth_out=None, mask_out=None, shear_out=None, parallel=true))]
+    #[pyo3(
+        signature = (object, poses, grasp_poses, key_base, rgb_out, markers_out, stats_out,
+                     depth_out=None, mask_out=None, shear_out=None,
+                     parallel=validate::Arg::of(true)),
+        text_signature = "(self, object, poses, grasp_poses, key_base, rgb_out, markers_out, \
+                          stats_out, depth_out=None, mask_out=None, shear_out=None, parallel=True)"
+    )]
     #[allow(clippy::too_many_arguments)]
     fn render(
         &self,
         py: Python<'_>,
-        object: &str,
+        object: validate::Arg<String>,
         poses: &Bound<'_, PyAny>,
         grasp_poses: &Bound<'_, PyAny>,
-        key_base: u64,
+        key_base: validate::Int,
         rgb_out: &Bound<'_, PyAny>,
         markers_out: &Bound<'_, PyAny>,
         stats_out: &Bound<'_, PyAny>,
         depth_out: Option<&Bound<'_, PyAny>>,
         mask_out: Option<&Bound<'_, PyAny>>,
         shear_out: Option<&Bound<'_, PyAny>>,
-        parallel: bool,
+        parallel: validate::Arg<bool>,
     ) -> PyResult<()> {
         let r = &self.inner;
+        let object = object.get("object", "an object name (str)")?;
+        let key_base = validate::u64_arg("key_base", key_base)?;
+        let parallel = parallel.get("parallel", "True or False")?;
         let obj = r
-            .object_index(object)
+            .object_index(&object)
             .map_err(|e| PyValueError::new_err(format!("object: {e}")))?;
         let (pose_v, shape) = poses_from("poses", poses, &[None, None, Some(7)])?;
         let (f, p) = (shape[0], shape[1]);
@@ -464,7 +512,12 @@ impl PyRenderer {
             })
             .collect();
         let mut stats = vec![FrameStats::default(); n];
-        py.detach(|| r.render_batch(obj, &pose_v, &grasp_v, key_base, outs, &mut stats, parallel));
+        py.detach(|| {
+            validate::guarded("GelSlimRenderer.render", "poses", || {
+                r.render_batch(obj, &pose_v, &grasp_v, key_base, outs, &mut stats, parallel);
+                Ok::<_, String>(())
+            })
+        })?;
         write_stats(st, &stats);
         Ok(())
     }

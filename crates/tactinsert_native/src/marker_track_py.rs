@@ -24,16 +24,13 @@ fn u8_array<'py>(
     let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
         PyTypeError::new_err(format!(
             "{name}: expected a numpy.ndarray of dtype uint8 shaped {what}, got {}",
-            obj.get_type()
-                .name()
-                .map(|n| n.to_string())
-                .unwrap_or_else(|_| "?".into())
+            validate::describe(obj)
         ))
     })?;
     if !arr.dtype().is_equiv_to(&numpy::dtype::<u8>(py)) {
         return Err(PyTypeError::new_err(format!(
-            "{name}: expected dtype uint8, got {}",
-            arr.dtype()
+            "{name}: expected dtype uint8 shaped {what}, got {}",
+            validate::describe(obj)
         )));
     }
     validate::ndim_in(name, arr.ndim(), allowed)?;
@@ -43,8 +40,19 @@ fn u8_array<'py>(
             arr.shape()
         )));
     }
-    let ro: PyReadonlyArrayDyn<'py, u8> = obj.extract()?;
-    validate::c_contiguous(name, &ro)?;
+    validate::elements_at_most(name, arr.shape())?;
+    if !arr.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a C-contiguous array (use numpy.ascontiguousarray), got strides \
+             {:?}",
+            arr.strides()
+        )));
+    }
+    let ro: PyReadonlyArrayDyn<'py, u8> = obj
+        .cast::<PyArrayDyn<u8>>()
+        .map_err(|_| PyTypeError::new_err(format!("{name}: expected dtype uint8")))?
+        .try_readonly()
+        .map_err(|e| validate::borrow_error(name, e))?;
     Ok(ro)
 }
 
@@ -83,21 +91,14 @@ fn image_dims(name: &str, shape: &[usize], lead: usize) -> PyResult<(usize, usiz
 }
 
 fn get_f32(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f32> {
-    let x: f64 = v
-        .extract()
-        .map_err(|_| PyTypeError::new_err(format!("config.{name}: expected a number")))?;
-    if !x.is_finite() {
-        return Err(PyValueError::new_err(format!(
-            "config.{name}: expected a finite number, got {x}"
-        )));
-    }
-    Ok(x as f32)
+    let Ok(x) = v.extract::<validate::Arg<f64>>();
+    let lim = f32::MAX as f64;
+    Ok(validate::float_in(&format!("config.{name}"), x, -lim, lim)? as f32)
 }
 
 fn get_usize(name: &str, v: &Bound<'_, PyAny>) -> PyResult<usize> {
-    v.extract::<usize>().map_err(|_| {
-        PyTypeError::new_err(format!("config.{name}: expected a non-negative integer"))
-    })
+    let Ok(x) = v.extract::<validate::Int>();
+    validate::usize_in(&format!("config.{name}"), x, 0, u32::MAX as usize)
 }
 
 const CONFIG_KEYS: &[&str] = &[
@@ -122,13 +123,17 @@ const CONFIG_KEYS: &[&str] = &[
 ];
 
 /// Builds a `TrackerConfig` from a dict of its fields (missing keys keep their defaults).
-fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig> {
+fn tracker_config(config: Option<validate::Arg<Bound<'_, PyDict>>>) -> PyResult<TrackerConfig> {
     let mut c = TrackerConfig::default();
     let Some(d) = config else { return Ok(c) };
+    let d = d.get("config", "a dict of TrackerConfig fields or None")?;
     for (k, v) in d.iter() {
-        let key: String = k
-            .extract()
-            .map_err(|_| PyTypeError::new_err("config: keys must be strings"))?;
+        let key: String = k.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "config: keys must be strings, got {}",
+                validate::describe(&k)
+            ))
+        })?;
         let none = v.is_none();
         match key.as_str() {
             "dark_threshold" => c.dark_threshold = get_f32(&key, &v)?,
@@ -139,19 +144,25 @@ fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig>
                 c.marker_half_size = if none {
                     None
                 } else {
-                    let (a, b): (f64, f64) = v.extract().map_err(|_| {
-                        PyTypeError::new_err("config.marker_half_size: expected (hx, hy) or None")
-                    })?;
-                    Some((a as f32, b as f32))
+                    let (a, b): (Bound<'_, PyAny>, Bound<'_, PyAny>) =
+                        v.extract().map_err(|_| {
+                            PyTypeError::new_err(format!(
+                                "config.marker_half_size: expected (hx, hy) or None, got {}",
+                                validate::describe(&v)
+                            ))
+                        })?;
+                    Some((
+                        get_f32("marker_half_size[0]", &a)?,
+                        get_f32("marker_half_size[1]", &b)?,
+                    ))
                 }
             }
             "double_dots" => {
                 c.double_dots = if none {
                     None
                 } else {
-                    Some(v.extract::<bool>().map_err(|_| {
-                        PyTypeError::new_err("config.double_dots: expected True, False or None")
-                    })?)
+                    let Ok(b) = v.extract::<validate::Arg<bool>>();
+                    Some(b.get("config.double_dots", "True, False or None")?)
                 }
             }
             "search_margin" => c.search_margin = if none { None } else { Some(get_f32(&key, &v)?) },
@@ -159,9 +170,16 @@ fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig>
             "max_neighbor_deviation" => c.max_neighbor_deviation = get_f32(&key, &v)?,
             "max_iterations" => c.max_iterations = get_usize(&key, &v)?,
             "flow_grid" => {
-                c.flow_grid = v.extract::<(usize, usize)>().map_err(|_| {
-                    PyTypeError::new_err("config.flow_grid: expected (rows, cols) of integers")
-                })?
+                let (r, k): (Bound<'_, PyAny>, Bound<'_, PyAny>) = v.extract().map_err(|_| {
+                    PyTypeError::new_err(format!(
+                        "config.flow_grid: expected (rows, cols) of integers, got {}",
+                        validate::describe(&v)
+                    ))
+                })?;
+                c.flow_grid = (
+                    get_usize("flow_grid[0]", &r)?,
+                    get_usize("flow_grid[1]", &k)?,
+                )
             }
             "flow_neighbors" => c.flow_neighbors = get_usize(&key, &v)?,
             "contact_threshold_px" => c.contact_threshold_px = get_f32(&key, &v)?,
@@ -169,14 +187,12 @@ fn tracker_config(config: Option<&Bound<'_, PyDict>>) -> PyResult<TrackerConfig>
             "slip_residual_px" => c.slip_residual_px = get_f32(&key, &v)?,
             "slip_count" => c.slip_count = get_usize(&key, &v)?,
             "slip_since_first" => {
-                c.slip_since_first = v.extract::<bool>().map_err(|_| {
-                    PyTypeError::new_err("config.slip_since_first: expected True or False")
-                })?
+                let Ok(b) = v.extract::<validate::Arg<bool>>();
+                c.slip_since_first = b.get("config.slip_since_first", "True or False")?
             }
             "recover_jumps" => {
-                c.recover_jumps = v.extract::<bool>().map_err(|_| {
-                    PyTypeError::new_err("config.recover_jumps: expected True or False")
-                })?
+                let Ok(b) = v.extract::<validate::Arg<bool>>();
+                c.recover_jumps = b.get("config.recover_jumps", "True or False")?
             }
             _ => {
                 return Err(PyValueError::new_err(format!(
@@ -233,17 +249,66 @@ impl PyTracker {
         &self,
         frames: &Bound<'py, PyAny>,
     ) -> PyResult<(PyReadonlyArrayDyn<'py, u8>, usize, usize)> {
+        let (th, tw) = (self.inner.height(), self.inner.width());
+        single_frame_error(frames, th, tw)?;
         let a = u8_array("frames", frames, &[3, 4], "(F, H, W, 3) or (F, H, W)")?;
         let shape = a.shape().to_vec();
         let (h, w, c) = image_dims("frames", &shape, 1)?;
-        let (th, tw) = (self.inner.height(), self.inner.width());
         if (h, w) != (th, tw) {
             return Err(PyValueError::new_err(format!(
                 "frames: expected frames of {th}x{tw} (H x W) like the reference frame, got shape \
                  {shape:?}"
             )));
         }
+        output_size_ok("frames", shape[0], 1, &self.inner)?;
         Ok((a, shape[0], c))
+    }
+}
+
+/// The ValueError of a single frame (H, W, 3) or (H, W) passed where a sequence is expected:
+/// a sequence of one frame is `frame[None]`.
+fn single_frame_error(frames: &Bound<'_, PyAny>, th: usize, tw: usize) -> PyResult<()> {
+    let Ok(a) = frames.cast::<PyUntypedArray>() else {
+        return Ok(());
+    };
+    let s = a.shape();
+    let single = match s.len() {
+        2 => true,
+        3 => s[..2] == [th, tw] && s[2] == 3,
+        _ => false,
+    };
+    if single {
+        return Err(PyValueError::new_err(format!(
+            "frames: expected (N, H, W, 3) or (N, H, W) uint8, got a single frame of shape {} \
+             (a sequence of one frame is frame[None])",
+            validate::shape_str(s)
+        )));
+    }
+    Ok(())
+}
+
+/// Most values one tracking call may return (2^30, 4 GiB of float32): a bound on the frames
+/// per call for a given flow grid and marker count.
+const MAX_OUTPUT_VALUES: usize = 1 << 30;
+
+/// Checks that tracking `n` frames of `sensors` sensors (argument `name`) returns at most
+/// [`MAX_OUTPUT_VALUES`].
+pub(crate) fn output_size_ok(name: &str, n: usize, sensors: usize, t: &Tracker) -> PyResult<()> {
+    let (gh, gw) = t.config().flow_grid;
+    // positions, displacement (2 each), tracked, residual, stick per marker; the flow grid;
+    // 8 per-frame statistics.
+    let per_frame = 7 * t.n_markers() + 2 * gh * gw + 8;
+    let total = n
+        .checked_mul(sensors)
+        .and_then(|x| x.checked_mul(per_frame));
+    match total {
+        Some(v) if v <= MAX_OUTPUT_VALUES => Ok(()),
+        _ => Err(PyValueError::new_err(format!(
+            "{name}: {n} frames of {sensors} sensor(s) would return more than {MAX_OUTPUT_VALUES} \
+             values ({per_frame} per frame with a {gh}x{gw} flow grid); track at most {} frames \
+             per call (TrackStream tracks a long sequence chunk by chunk)",
+            MAX_OUTPUT_VALUES / (per_frame * sensors.max(1))
+        ))),
     }
 }
 
@@ -255,18 +320,18 @@ impl PyTracker {
     fn from_reference(
         py: Python<'_>,
         frame: &Bound<'_, PyAny>,
-        config: Option<&Bound<'_, PyDict>>,
+        config: Option<validate::Arg<Bound<'_, PyDict>>>,
     ) -> PyResult<Self> {
         let cfg = tracker_config(config)?;
         let a = u8_array("frame", frame, &[2, 3], "(H, W, 3) or (H, W)")?;
         let (h, w, c) = image_dims("frame", a.shape(), 0)?;
         let data = a.as_slice()?;
-        let inner = py
-            .detach(|| {
+        let inner = py.detach(|| {
+            validate::guarded("MarkerTrackerCore.from_reference", "frame", || {
                 let f = Frame::new(data, w, h, c)?;
                 Tracker::from_reference(&f, cfg)
             })
-            .map_err(validate::value_error)?;
+        })?;
         Ok(PyTracker { inner, channels: c })
     }
 
@@ -327,9 +392,11 @@ impl PyTracker {
     ) -> PyResult<Bound<'py, PyDict>> {
         let (a, n, c) = self.sequence(frames)?;
         let data = a.as_slice()?;
-        let out = py
-            .detach(|| self.inner.track(data, n, c, true))
-            .map_err(validate::value_error)?;
+        let out = py.detach(|| {
+            validate::guarded("MarkerTrackerCore.track", "frames", || {
+                self.inner.track(data, n, c, true)
+            })
+        })?;
         output_dict(py, out)
     }
 
@@ -339,19 +406,23 @@ impl PyTracker {
         &self,
         py: Python<'py>,
         frames: &Bound<'py, PyAny>,
-        state: &Bound<'py, PyTrackState>,
+        state: validate::Arg<Bound<'py, PyTrackState>>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        let state = state.get("state", "a TrackStateCore")?;
         let (a, n, c) = self.sequence(frames)?;
         let data = a.as_slice()?;
         let st = state.get();
-        let out = py
-            .detach(|| {
-                let mut guard = lock_state(&st.inner).map_err(|e| e.to_string())?;
+        let out = py.detach(|| {
+            validate::guarded("MarkerTrackerCore.track_chunk", "state", || {
+                let mut guard = st
+                    .inner
+                    .lock()
+                    .map_err(|_| "poisoned by an earlier failure".to_string())?;
                 self.inner
                     .track_chunk(data, n, c, &mut guard, true)
-                    .map_err(|e| format!("state: {e}"))
+                    .map_err(|e| e.to_string())
             })
-            .map_err(PyValueError::new_err)?;
+        })?;
         output_dict(py, out)
     }
 }
@@ -366,10 +437,11 @@ struct PyTrackState {
 impl PyTrackState {
     /// The state before the first frame of a sequence tracked by `tracker`.
     #[new]
-    fn new(tracker: PyRef<'_, PyTracker>) -> Self {
-        PyTrackState {
+    fn new(tracker: validate::Arg<PyRef<'_, PyTracker>>) -> PyResult<Self> {
+        let tracker = tracker.get("tracker", "a MarkerTrackerCore")?;
+        Ok(PyTrackState {
             inner: std::sync::Mutex::new(tracker.inner.new_state()),
-        }
+        })
     }
     /// Frames tracked so far.
     #[getter]
@@ -388,8 +460,9 @@ fn lock_state(m: &std::sync::Mutex<TrackState>) -> PyResult<std::sync::MutexGuar
 fn track_acquisition<'py>(
     py: Python<'py>,
     frames: &Bound<'py, PyAny>,
-    trackers: Vec<PyRef<'py, PyTracker>>,
+    trackers: validate::Arg<Vec<PyRef<'py, PyTracker>>>,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let trackers = trackers.get("trackers", "a list of MarkerTrackerCore")?;
     let a = u8_array("frames", frames, &[4, 5], "(F, S, H, W, 3) or (F, S, H, W)")?;
     let shape = a.shape().to_vec();
     let (h, w, c) = image_dims("frames", &shape, 2)?;
@@ -409,13 +482,16 @@ fn track_acquisition<'py>(
                 t.inner.width()
             )));
         }
+        output_size_ok("frames", shape[0], shape[1], &t.inner)?;
     }
     let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
     let data = a.as_slice()?;
     let n = shape[0];
-    let outs = py
-        .detach(|| marker_track::track_acquisition(data, n, c, &refs))
-        .map_err(validate::value_error)?;
+    let outs = py.detach(|| {
+        validate::guarded("track_acquisition", "frames", || {
+            marker_track::track_acquisition(data, n, c, &refs)
+        })
+    })?;
     outs.into_iter().map(|o| output_dict(py, o)).collect()
 }
 
@@ -426,18 +502,18 @@ fn track_acquisition<'py>(
 fn detect_markers<'py>(
     py: Python<'py>,
     frame: &Bound<'py, PyAny>,
-    config: Option<&Bound<'py, PyDict>>,
+    config: Option<validate::Arg<Bound<'py, PyDict>>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let cfg = tracker_config(config)?;
     let a = u8_array("frame", frame, &[2, 3], "(H, W, 3) or (H, W)")?;
     let (h, w, c) = image_dims("frame", a.shape(), 0)?;
     let data = a.as_slice()?;
-    let det = py
-        .detach(|| {
+    let det = py.detach(|| {
+        validate::guarded("detect_markers", "frame", || {
             let f = Frame::new(data, w, h, c)?;
             marker_track::detect(&f, &cfg)
         })
-        .map_err(validate::value_error)?;
+    })?;
     let n = det.markers.len();
     let d = PyDict::new(py);
     let pos: Vec<f32> = det.markers.iter().flat_map(|b| [b.x, b.y]).collect();
@@ -454,45 +530,34 @@ fn detect_markers<'py>(
     Ok(d)
 }
 
+/// Side of a synthetic frame, pixels.
+const SYNTH_SIDE: (usize, usize) = (16, 4096);
+
+/// The `SynthConfig` of `synth_frame`'s and `synth_lattice`'s arguments, each checked.
 #[allow(clippy::too_many_arguments)]
 fn synth_config(
-    width: usize,
-    height: usize,
-    spacing: f32,
-    dot_radius: f32,
-    double_gap: Option<f32>,
-    noise: f32,
-    colored: bool,
-    seed: u64,
+    width: validate::Int,
+    height: validate::Int,
+    spacing: validate::Arg<f64>,
+    dot_radius: validate::Arg<f64>,
+    double_gap: validate::Arg<Option<f64>>,
+    noise: validate::Arg<f64>,
+    colored: validate::Arg<bool>,
+    seed: validate::Int,
 ) -> PyResult<SynthConfig> {
-    if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
-        return Err(PyValueError::new_err(format!(
-            "width, height: expected 16..=4096 pixels, got {width}x{height}"
-        )));
-    }
-    for (v, name) in [
-        (spacing, "spacing"),
-        (dot_radius, "dot_radius"),
-        (noise, "noise"),
-    ] {
-        if !v.is_finite() || v < 0.0 {
-            return Err(PyValueError::new_err(format!(
-                "{name}: expected a finite number >= 0, got {v}"
-            )));
-        }
-    }
-    if spacing < 4.0 || dot_radius < 0.5 {
-        return Err(PyValueError::new_err(
-            "spacing: expected at least 4 px, dot_radius at least 0.5 px",
-        ));
-    }
-    if let Some(g) = double_gap {
-        if !g.is_finite() || g < 0.0 {
-            return Err(PyValueError::new_err(format!(
-                "double_gap: expected a finite number >= 0 or None, got {g}"
-            )));
-        }
-    }
+    let (lo, hi) = SYNTH_SIDE;
+    let width = validate::usize_in("width", width, lo, hi)?;
+    let height = validate::usize_in("height", height, lo, hi)?;
+    let side = width.max(height) as f64;
+    let spacing = validate::float_in("spacing", spacing, 4.0, side)? as f32;
+    let dot_radius = validate::float_in("dot_radius", dot_radius, 0.5, spacing as f64)? as f32;
+    let double_gap = match double_gap.get("double_gap", "a finite number >= 0 or None")? {
+        Some(g) => Some(validate::float_in("double_gap", validate::Arg::of(g), 0.0, side)? as f32),
+        None => None,
+    };
+    let noise = validate::float_in("noise", noise, 0.0, 255.0)? as f32;
+    let colored = colored.get("colored", "True or False")?;
+    let seed = validate::u64_arg("seed", seed)?;
     Ok(SynthConfig {
         width,
         height,
@@ -509,51 +574,81 @@ fn synth_config(
 /// Renders a synthetic GelSlim-like frame (H, W, 3) uint8 with markers at `positions` (N, 2)
 /// float64 pixels; for tests and benchmarks.
 #[pyfunction]
-#[pyo3(signature = (positions, width=640, height=480, spacing=32.0, dot_radius=3.5, double_gap=Some(8.0), noise=2.0, colored=true, seed=1))]
+#[pyo3(
+    signature = (positions, width=validate::Int::of(640), height=validate::Int::of(480),
+                 spacing=validate::Arg::of(32.0), dot_radius=validate::Arg::of(3.5),
+                 double_gap=validate::Arg::of(Some(8.0)), noise=validate::Arg::of(2.0),
+                 colored=validate::Arg::of(true), seed=validate::Int::of(1)),
+    text_signature = "(positions, width=640, height=480, spacing=32.0, dot_radius=3.5, \
+                      double_gap=8.0, noise=2.0, colored=True, seed=1)"
+)]
 #[allow(clippy::too_many_arguments)]
 fn synth_frame<'py>(
     py: Python<'py>,
-    positions: PyReadonlyArrayDyn<'py, f64>,
-    width: usize,
-    height: usize,
-    spacing: f32,
-    dot_radius: f32,
-    double_gap: Option<f32>,
-    noise: f32,
-    colored: bool,
-    seed: u64,
+    positions: &Bound<'py, PyAny>,
+    width: validate::Int,
+    height: validate::Int,
+    spacing: validate::Arg<f64>,
+    dot_radius: validate::Arg<f64>,
+    double_gap: validate::Arg<Option<f64>>,
+    noise: validate::Arg<f64>,
+    colored: validate::Arg<bool>,
+    seed: validate::Int,
 ) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
     let cfg = synth_config(
         width, height, spacing, dot_radius, double_gap, noise, colored, seed,
     )?;
-    validate::ndim_in("positions", positions.ndim(), &[2])?;
-    if positions.shape()[1] != 2 {
+    let positions = validate::array_of::<f64>("positions", "float64", positions)?;
+    validate::shape_is("positions", positions.shape(), &[None, Some(2)])?;
+    let p = positions
+        .try_readonly()
+        .map_err(|e| validate::borrow_error("positions", e))?;
+    let flat: Vec<f64> = p.as_array().iter().copied().collect();
+    validate::finite("positions", &flat)?;
+    // Markers beyond a frame's size off the image draw nothing; the bound keeps float32 exact
+    // to well under a pixel.
+    let lim = 1e6;
+    if let Some(i) = flat.iter().position(|v| v.abs() > lim) {
         return Err(PyValueError::new_err(format!(
-            "positions: expected shape (N, 2), got {:?}",
-            positions.shape()
+            "positions: expected values in [-{lim}, {lim}] px, found {} at flat index {i}",
+            flat[i]
         )));
     }
-    let p = positions.as_array();
-    let flat: Vec<f64> = p.iter().copied().collect();
-    validate::finite("positions", &flat)?;
     let pts: Vec<[f32; 2]> = flat
         .chunks_exact(2)
         .map(|c| [c[0] as f32, c[1] as f32])
         .collect();
-    let img = py.detach(|| cfg.frame(&pts));
-    arr(py, img, &[height, width, 3])
+    let img = py.detach(|| {
+        validate::guarded("synth_frame", "positions", || {
+            Ok::<_, String>(cfg.frame(&pts))
+        })
+    })?;
+    arr(py, img, &[cfg.height, cfg.width, 3])
 }
 
 /// The regular lattice of marker positions (N, 2) float64 that `synth_frame` uses by default.
 #[pyfunction]
-#[pyo3(signature = (width=640, height=480, spacing=32.0))]
+#[pyo3(
+    signature = (width=validate::Int::of(640), height=validate::Int::of(480),
+                 spacing=validate::Arg::of(32.0)),
+    text_signature = "(width=640, height=480, spacing=32.0)"
+)]
 fn synth_lattice<'py>(
     py: Python<'py>,
-    width: usize,
-    height: usize,
-    spacing: f32,
+    width: validate::Int,
+    height: validate::Int,
+    spacing: validate::Arg<f64>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-    let cfg = synth_config(width, height, spacing, 1.0, None, 0.0, true, 0)?;
+    let cfg = synth_config(
+        width,
+        height,
+        spacing,
+        validate::Arg::of(1.0),
+        validate::Arg::of(None),
+        validate::Arg::of(0.0),
+        validate::Arg::of(true),
+        validate::Int::of(0),
+    )?;
     let pts = cfg.lattice();
     let flat: Vec<f64> = pts
         .iter()

@@ -2,7 +2,7 @@
 //! and tracked frame by frame, while each frame is in cache).
 
 use crate::contact_sim_py::{poses_from, writable, write_stats, PyRenderer};
-use crate::marker_track_py::{output_dict, PyTracker};
+use crate::marker_track_py::{output_dict, output_size_ok, PyTracker};
 use crate::validate;
 use contact_sim::FrameStats;
 use marker_track::Tracker;
@@ -21,28 +21,38 @@ use tactile_pipeline::Outputs;
 /// `stats_out` (F, P, 8) float64. Returns one tracking dict per pad, as `track_acquisition`
 /// over the rendered frames would (bit for bit), and the seconds spent rendering and tracking.
 #[pyfunction]
-#[pyo3(signature = (renderer, object, poses, grasp_poses, key_base, trackers, keep, rgb_out,
-                    markers_out, stats_out, parallel=false, small_out=None, small_factor=0))]
+#[pyo3(
+    signature = (renderer, object, poses, grasp_poses, key_base, trackers, keep, rgb_out,
+                 markers_out, stats_out, parallel=validate::Arg::of(false), small_out=None,
+                 small_factor=validate::Int::of(0)),
+    text_signature = "(renderer, object, poses, grasp_poses, key_base, trackers, keep, rgb_out, \
+                      markers_out, stats_out, parallel=False, small_out=None, small_factor=0)"
+)]
 #[allow(clippy::too_many_arguments)]
 fn render_and_track<'py>(
     py: Python<'py>,
-    renderer: PyRef<'py, PyRenderer>,
-    object: &str,
+    renderer: validate::Arg<PyRef<'py, PyRenderer>>,
+    object: validate::Arg<String>,
     poses: &Bound<'py, PyAny>,
     grasp_poses: &Bound<'py, PyAny>,
-    key_base: u64,
-    trackers: Vec<PyRef<'py, PyTracker>>,
+    key_base: validate::Int,
+    trackers: validate::Arg<Vec<PyRef<'py, PyTracker>>>,
     keep: &Bound<'py, PyAny>,
     rgb_out: Option<&Bound<'py, PyAny>>,
     markers_out: &Bound<'py, PyAny>,
     stats_out: &Bound<'py, PyAny>,
-    parallel: bool,
+    parallel: validate::Arg<bool>,
     small_out: Option<&Bound<'py, PyAny>>,
-    small_factor: usize,
+    small_factor: validate::Int,
 ) -> PyResult<(Vec<Bound<'py, PyDict>>, f64, f64)> {
+    let renderer = renderer.get("renderer", "a GelSlimRenderer")?;
     let r = &renderer.inner;
+    let object = object.get("object", "an object name (str)")?;
+    let key_base = validate::u64_arg("key_base", key_base)?;
+    let trackers = trackers.get("trackers", "a list of MarkerTrackerCore")?;
+    let parallel = parallel.get("parallel", "True or False")?;
     let obj = r
-        .object_index(object)
+        .object_index(&object)
         .map_err(|e| PyValueError::new_err(format!("object: {e}")))?;
     let (pose_v, shape) = poses_from("poses", poses, &[None, None, Some(7)])?;
     let (f, p) = (shape[0], shape[1]);
@@ -55,19 +65,21 @@ fn render_and_track<'py>(
     let (grasp_v, _) = poses_from("grasp_poses", grasp_poses, &[Some(p), Some(7)])?;
     let keep_a = validate::array_of::<i64>("keep", "int64", keep)?;
     validate::shape_is("keep", keep_a.shape(), &[None])?;
-    let keep_r = keep_a.readonly();
-    let keep_v: Vec<usize> = keep_r
-        .as_slice()
-        .map_err(validate::value_error)?
+    let keep_r = keep_a
+        .try_readonly()
+        .map_err(|e| validate::borrow_error("keep", e))?;
+    let keep_raw: Vec<i64> = keep_r.as_array().iter().copied().collect();
+    let bad = keep_raw
         .iter()
-        .map(|&k| usize::try_from(k).unwrap_or(usize::MAX))
-        .collect();
-    if keep_v.windows(2).any(|w| w[0] >= w[1]) || keep_v.iter().any(|&k| k >= f) {
+        .enumerate()
+        .position(|(i, &k)| k < 0 || k as u64 >= f as u64 || (i > 0 && keep_raw[i - 1] >= k));
+    if let Some(i) = bad {
         return Err(PyValueError::new_err(format!(
-            "keep: expected increasing frame indices in [0, {f}), got {:?}",
-            keep_r.as_slice().unwrap_or(&[])
+            "keep: expected increasing frame indices in [0, {f}), got {} at position {i}",
+            keep_raw[i]
         )));
     }
+    let keep_v: Vec<usize> = keep_raw.iter().map(|&k| k as usize).collect();
     let (cfg, m) = (r.config(), r.n_markers());
     let (h, w) = (cfg.image_height, cfg.image_width);
     for (k, t) in trackers.iter().enumerate() {
@@ -78,20 +90,34 @@ fn render_and_track<'py>(
                 t.inner.width()
             )));
         }
+        output_size_ok("poses", f, p, &t.inner)?;
     }
     let k = keep_v.len();
-    let sf = small_factor;
+    let sf = validate::usize_in("small_factor", small_factor, 0, h.min(w))?;
     if small_out.is_some() && (sf == 0 || h % sf != 0 || w % sf != 0) {
         return Err(PyValueError::new_err(format!(
             "small_factor: expected a divisor of the {h}x{w} frame, got {sf}"
         )));
     }
+    // Their first axis is keep's: a shape error says so.
+    let per_kept = |e: PyErr| {
+        if e.is_instance_of::<PyValueError>(py) {
+            PyValueError::new_err(format!(
+                "{} (one frame per index of keep: {k})",
+                e.value(py)
+            ))
+        } else {
+            e
+        }
+    };
     let mut rgb_rw = rgb_out
         .map(|o| writable::<u8>("rgb_out", "uint8", o, &[k, p, h, w, 3]))
-        .transpose()?;
+        .transpose()
+        .map_err(per_kept)?;
     let mut small_rw = small_out
         .map(|o| writable::<u8>("small_out", "uint8", o, &[k, p, h / sf, w / sf, 3]))
-        .transpose()?;
+        .transpose()
+        .map_err(per_kept)?;
     let mut mk_rw = writable::<f32>("markers_out", "float32", markers_out, &[f, p, m, 2])?;
     let mut st_rw = writable::<f64>("stats_out", "float64", stats_out, &[f, p, 8])?;
     let rgb: &mut [u8] = match rgb_rw.as_mut() {
@@ -107,8 +133,8 @@ fn render_and_track<'py>(
     let small_given = small_out.is_some();
     let refs: Vec<&Tracker> = trackers.iter().map(|t| &t.inner).collect();
     let mut stats = vec![FrameStats::default(); f * p];
-    let (outs, time) = py
-        .detach(|| {
+    let (outs, time) = py.detach(|| {
+        validate::guarded("render_and_track", "poses", || {
             let out = Outputs {
                 markers: mk,
                 stats: &mut stats,
@@ -121,7 +147,7 @@ fn render_and_track<'py>(
                 r, obj, &pose_v, &grasp_v, key_base, &refs, out, parallel,
             )
         })
-        .map_err(validate::value_error)?;
+    })?;
     write_stats(st, &stats);
     let dicts = outs
         .into_iter()

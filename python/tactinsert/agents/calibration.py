@@ -4,9 +4,9 @@ TD3's actor is pushed along dQ/da of each replayed sample. The asymmetric critic
 error, so on an axis that the observation cannot predict (the yaw, from one attempt: probe
 R^2 ~ 0) that gradient points to each sample's own yaw, and the big actor learns to reproduce
 it from whatever in the frames tells the samples apart: an action that moves the robot by a
-few degrees at random on new attempts (docs/results.md, session 4: the trained RL*'s yaw
-actions spread 2.6 deg, its bootstrap's 0.12). The same over-fitting, milder, makes its x steps
-too large for what one attempt tells about x.
+few degrees at random on new attempts (docs/results.md, "Agents and training", has the
+measured spread). The same over-fitting, milder, makes its x steps too large for what one
+attempt tells about x.
 
 The remedy is the one ``agents.sl`` uses for the regression: on fresh attempts of the
 deterministic policy, scale each output's pre-tanh activation by a gain g_k in [0, 1], either

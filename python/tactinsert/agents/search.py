@@ -2,12 +2,11 @@
 
 The actor of the paper is memoryless: one action per observation. Where the observation does not
 carry the sign of the yaw error (a blocked cuboid at +7 and at -7 degrees feel alike to the
-simulated GelSlims: ``docs/results.md``, session 6.3), its best yaw step is about zero, which is
-what the calibration finds (the trained actors' yaw gains are 0-0.12), and a cuboid whose yaw
-exceeds what the clearance allows stays blocked to the end of the episode. With the true x, y
-correction, a cuboid that never turns inserts in 68.4 % of the Table I trials, one that turns 2
-degrees in a random direction at every attempt in 88.0 % (``benches/yaw_ceiling.py``), but a
-random walk also carries the yaw of round objects past the episode's 15 degree bound.
+simulated GelSlims), its best yaw step is about zero, which is what the calibration finds, and
+a cuboid whose yaw exceeds what the clearance allows stays blocked to the end of the episode.
+Turning at random helps such a cuboid, but a random walk also carries the yaw of round objects
+past the episode's 15 degree bound (docs/results.md, "Agents and training", has the
+measurements).
 
 ``YawSweep`` adds the industrial answer to an unobserved offset, a search pattern: over an
 episode's attempts the yaw visits the offsets 0, +s, -s, +2s, -2s from where it started, then
@@ -136,10 +135,9 @@ class XYBound:
     (from the edge: back to the start): toward the side it has not looked at. A move that
     leaves the radius from the start or from the other side of it (a turned move can be longer
     than the radius on one axis) is clipped at the radius instead. Without the bound, an actor
-    whose x reads the wrong way (the flow carries little of x per attempt: probe x R^2
-    0.22-0.50) walks the object out of the episode's 12 mm bound; with a plain clip at
-    ``radius`` it stays at the edge until its attempts run out; the mirror inserts more than
-    either (``docs/results.md``, session 9).
+    whose x reads the wrong way walks the object out of the episode's 12 mm bound; with a
+    plain clip at ``radius`` it stays at the edge until its attempts run out; the mirror
+    inserts more than either (docs/results.md, "Agents and training").
 
     The hand's pose is tracked from the actions themselves, in the start's frame (translations
     are in the gripper's frame, which turns with the yaw actions), so the bound needs nothing

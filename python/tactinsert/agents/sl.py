@@ -34,7 +34,7 @@ class RegressionConfig:
     # epoch with the lowest MSE on it are kept (0: train on everything for ``epochs``). Without
     # it the big actor fits noise wherever the observation says nothing about the target: the
     # line-wall bootstrap and the SL policy both came out with ~3 deg of yaw action per attempt
-    # that is uncorrelated with the yaw error (docs/results.md, session 4).
+    # that is uncorrelated with the yaw error (docs/results.md, "Agents and training").
     validation_fraction: float = 0.2
     # With a validation split: also shrink each output toward zero by the gain that fits it
     # best on the held-back points, clip(<pred, target> / <pred, pred>, 0, 1), applied to the

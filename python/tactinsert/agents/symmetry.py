@@ -19,12 +19,10 @@ element        error, action     flow (12, 4, H, W): sensor s at channels 2s, 2s
 (a force is a vector and a torque a pseudovector: a reflection negates the torque's components
 in the mirror's plane, a turn those across its axis).
 
-Measured in the simulator, not assumed (``tests/test_symmetry.py``; docs/results.md, session 13):
-over random blocked hole attempts the flow of the transformed error differs from the transformed
-flow by a median 1-10 % of what it differs from the untransformed flow (the turn 1 %, the
-mirrors 1-2 % on the cuboid and hexagon, 4-10 % on the cylinder and ellipse, whose round bottom
-can roll either way off the rim). With MuJoCo's pyramidal friction cone, used before session 13,
-the mirrors failed on the round objects (median 15 %, a third of the attempts above 30 %). The
+Checked in the simulator, not assumed (``tests/test_symmetry.py``; the measured deviations are
+in docs/results.md, "Environment and probe"): over random blocked hole attempts the flow of the
+transformed error is close to the transformed flow, which holds with Coulomb's (elliptic)
+friction cone and not with MuJoCo's pyramidal one, whose tangent frame breaks the mirror. The
 reward, termination and success depend on the error's size only, so a transition reflected as a
 whole (observations, true errors, action) is a transition the cell could have produced.
 ``augment`` applies one element, drawn per row among those valid for its environment (identity

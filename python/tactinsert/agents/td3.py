@@ -102,75 +102,55 @@ class TD3:
         x = torch.as_tensor(obs, device=self.device)
         return x.float() if x.dtype == torch.float16 else x
 
-    def update(self, batch: Batch, update_actor: bool = True) -> dict[str, float]:
-        """One critic step and, every ``policy_delay`` steps and if ``update_actor``, an actor step
-        and a Polyak update of both targets. Returns the losses of this step.
+    @torch.no_grad()
+    def td_target(self, batch: Batch, skip_unused: bool = True) -> torch.Tensor:
+        """The clipped double-Q target ``r + gamma * not_done * min(Q1', Q2')(s', a' + noise)`` of
+        a batch (one draw of the target-policy noise from the agent's generator).
 
-        Work skipped because its result is multiplied by zero or never read (the losses and
-        parameters are bit-for-bit those of the plain formulation, ``test_td3_update_skips_only_
-        unused_work``): the target actor runs only on the next observations of transitions that
-        did not terminate (``not_done`` zeroes the bootstrap term of the others), and the
-        observations themselves are converted only on steps that update the actor (the critic
-        is a function of the true error, not of the observation).
-        """
+        With ``skip_unused`` the target actor runs only on the next observations of transitions
+        that did not terminate (``not_done`` zeroes the bootstrap term of the others; their
+        rows get a placeholder action); without it, on every row (the plain formulation). The
+        two differ only by the target actor's batch size, which can change a float32 kernel's
+        summation order: the same up to float32 rounding."""
         cfg = self.cfg
         f = {"dtype": torch.float32, "device": self.device}
-        state = torch.as_tensor(batch.state, **f)
         action = torch.as_tensor(batch.action, **f)
         reward = torch.as_tensor(batch.reward, **f)
         next_state = torch.as_tensor(batch.next_state, **f)
         not_done = torch.as_tensor(batch.not_done, **f)
-        with torch.no_grad():
-            noise = self._target_noise(action)
-            # The (cheap) target critic still sees the whole batch: a GEMM's rows do not depend
-            # on each other at a fixed batch size, but may at another one. The terminal rows
-            # get a placeholder action; not_done = 0 zeroes their (finite) bootstrap term.
+        noise = self._target_noise(action)
+        if skip_unused:
+            # The (cheap) target critic still sees the whole batch.
             next_action = noise.clamp(-1.0, 1.0)
             live = np.flatnonzero(np.asarray(batch.not_done) > 0)
             if len(live):
                 rows = torch.as_tensor(live, device=self.device)
                 next_obs = self._obs(np.asarray(batch.next_obs)[live])
                 next_action[rows] = (self.actor_target(next_obs) + noise[rows]).clamp(-1.0, 1.0)
-            tq1, tq2 = self.critic_target(next_state, next_action)
-            target = reward + not_done * cfg.gamma * torch.min(tq1, tq2)
-        q1, q2 = self.critic(state, action)
-        critic_loss = nn.functional.mse_loss(q1, target) + nn.functional.mse_loss(q2, target)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        self.updates += 1
-        out = {"critic_loss": float(critic_loss.item()), "q": float(q1.mean().item())}
-        if self.updates % cfg.policy_delay == 0:
-            if update_actor:
-                obs = self._obs(batch.obs)
-                actor_loss = -self.critic.q1_only(state, self.actor(obs)).mean()
-                self.actor_opt.zero_grad(set_to_none=True)
-                actor_loss.backward()
-                if cfg.grad_clip > 0:
-                    nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
-                self.actor_opt.step()
-                out["actor_loss"] = float(actor_loss.item())
-                self._polyak(self.actor, self.actor_target)
-            self._polyak(self.critic, self.critic_target)
-        return out
+        else:
+            next_obs = self._obs(batch.next_obs)
+            next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+        tq1, tq2 = self.critic_target(next_state, next_action)
+        return reward + not_done * cfg.gamma * torch.min(tq1, tq2)
 
-    def update_reference(self, batch: Batch, update_actor: bool = True) -> dict[str, float]:
-        """The plain formulation of ``update`` (target actor on every row, all observations
-        converted): the baseline of ``tactinsert bench update-speed`` and of the test that the
-        two agree bit for bit. Same RNG use, same results."""
+    def update(
+        self, batch: Batch, update_actor: bool = True, skip_unused: bool = True
+    ) -> dict[str, float]:
+        """One critic step and, every ``policy_delay`` steps and if ``update_actor``, an actor step
+        and a Polyak update of both targets. Returns the losses of this step.
+
+        ``skip_unused`` (the default) skips work whose result is multiplied by zero or never
+        read: the target actor's rows of terminal transitions (``td_target``), and the
+        observations' conversion on steps that do not update the actor (the critic is a
+        function of the true error, not of the observation). ``skip_unused=False`` is the plain
+        formulation, the baseline of ``tactinsert bench update-speed``.
+        """
         cfg = self.cfg
         f = {"dtype": torch.float32, "device": self.device}
-        obs, next_obs = self._obs(batch.obs), self._obs(batch.next_obs)
         state = torch.as_tensor(batch.state, **f)
         action = torch.as_tensor(batch.action, **f)
-        reward = torch.as_tensor(batch.reward, **f)
-        next_state = torch.as_tensor(batch.next_state, **f)
-        not_done = torch.as_tensor(batch.not_done, **f)
-        with torch.no_grad():
-            noise = self._target_noise(action)
-            next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
-            tq1, tq2 = self.critic_target(next_state, next_action)
-            target = reward + not_done * cfg.gamma * torch.min(tq1, tq2)
+        obs = None if skip_unused else self._obs(batch.obs)
+        target = self.td_target(batch, skip_unused)
         q1, q2 = self.critic(state, action)
         critic_loss = nn.functional.mse_loss(q1, target) + nn.functional.mse_loss(q2, target)
         self.critic_opt.zero_grad(set_to_none=True)
@@ -180,6 +160,8 @@ class TD3:
         out = {"critic_loss": float(critic_loss.item()), "q": float(q1.mean().item())}
         if self.updates % cfg.policy_delay == 0:
             if update_actor:
+                if obs is None:
+                    obs = self._obs(batch.obs)
                 actor_loss = -self.critic.q1_only(state, self.actor(obs)).mean()
                 self.actor_opt.zero_grad(set_to_none=True)
                 actor_loss.backward()

@@ -10,20 +10,29 @@ import argparse
 import json
 from pathlib import Path
 
+from tactinsert.commands import _args
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: td3-pendulum, train-speed, update-speed")
     p.add_argument("name", choices=("td3-pendulum", "train-speed", "update-speed"))
-    p.add_argument("--steps", type=int, default=20_000, help="td3-pendulum: env steps")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=_args.integer(1), default=20_000, help="td3-pendulum: env steps")
+    p.add_argument("--seed", type=_args.seed, default=0)
     p.add_argument(
         "--threads",
-        type=int,
+        type=_args.integer(
+            0, _args.cpu_count(), "0: torch's own choice; more than the cores only queue for them"
+        ),
         default=1,
-        help="torch threads (default 1: small nets, shared machine)",
+        help="torch threads (default 1: small nets, shared machine; 0: torch's default)",
     )
     p.add_argument("--config", default="rl_star", help="train-speed: named config")
-    p.add_argument("--attempts", type=int, default=200, help="train-speed: RL attempts to time")
+    p.add_argument(
+        "--attempts",
+        type=_args.integer(1),
+        default=200,
+        help="train-speed: RL attempts to time",
+    )
     p.add_argument("--fake-env", action="store_true", help="train-speed: the synthetic env")
     p.add_argument(
         "--with-bootstrap",
@@ -32,11 +41,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, default=None, help="train-speed: run folder")
     p.add_argument(
-        "--updates", type=int, default=10, help="update-speed: rounds of 2 updates per variant"
+        "--updates",
+        type=_args.integer(1),
+        default=10,
+        help="update-speed: rounds of 2 updates per variant",
     )
     p.add_argument(
         "--done-fraction",
-        type=float,
+        type=_args.real(0.0, 1.0, why="a share of the transitions"),
         default=0.42,
         help="update-speed: share of terminal transitions in the replay (RL* run: 0.42)",
     )
@@ -44,6 +56,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.out is not None and args.name != "train-speed":
+        raise _args.UsageError(f"--out: only train-speed writes a run folder, not {args.name}")
     import torch
 
     threads = (
@@ -108,6 +122,10 @@ def _train_speed(args: argparse.Namespace) -> int:
             torch_threads=cfg.run.torch_threads if args.threads is None else args.threads,
         ),
     )
+    from tactinsert import atomic_io
+
+    if args.out is not None:
+        atomic_io.check_fresh_folder(args.out, (), "use another --out")
     out = args.out or Path(tempfile.mkdtemp(prefix="tactinsert-speed-"))
     t0, c0 = time.perf_counter(), time.process_time()
     train(cfg, out, seed=args.seed, budget=args.attempts, progress=False)
@@ -181,7 +199,7 @@ def _update_speed(args: argparse.Namespace) -> int:
             if done or len(replay) >= 900:
                 break
     variants = {
-        "plain": (False, agent.update_reference),
+        "plain": (False, lambda b: agent.update(b, skip_unused=False)),
         "ours": (True, agent.update),
     }
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}

@@ -6,6 +6,13 @@ import argparse
 import math
 from pathlib import Path
 
+from tactinsert import paper
+from tactinsert.commands import _args
+
+# The largest sweep step: the protocol's yaw errors lie within +-EVAL_THETA_RANGE, and a step
+# beyond that range sweeps past every one of them.
+MAX_SWEEP_DEG = math.degrees(paper.EVAL_THETA_RANGE)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -26,10 +33,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run", type=Path, metavar="RUN", help="run folder of a finished RL run")
     p.add_argument("--method", choices=("regression", "critic"), default=None)
-    p.add_argument("--episodes", type=int, default=None, help="episodes (default: config's, 240)")
+    p.add_argument(
+        "--episodes",
+        type=_args.integer(1),
+        default=None,
+        help="episodes (default: config's, 240)",
+    )
     p.add_argument(
         "--yaw-sweep-deg",
-        type=float,
+        type=_args.real(
+            0.0,
+            MAX_SWEEP_DEG,
+            lo_open=True,
+            why=f"a step past the protocol's +-{MAX_SWEEP_DEG:g} deg of yaw error sweeps past "
+            "every error",
+        ),
         nargs="*",
         default=None,
         metavar="DEG",
@@ -47,7 +65,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tactinsert import atomic_io
     from tactinsert.training import recalibrate
+
+    if not args.run.is_dir():
+        raise FileNotFoundError(f"RUN {args.run} is not a run folder")
+    atomic_io.check_writable(args.run / "policy.pt", folder=False)
 
     cal = recalibrate(
         args.run,

@@ -7,6 +7,9 @@ import dataclasses
 import math
 from pathlib import Path
 
+from tactinsert.commands import _args
+from tactinsert.commands._args import UsageError
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -19,9 +22,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "and the slip detector's agreement with the simulator. Writes OUT/probe.json and "
         "OUT/probe.md.",
     )
-    p.add_argument("--attempts", type=int, default=2000, help="number of attempts (default 2000)")
-    p.add_argument("--env", default="hole", help="environment (default hole)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    from tactinsert.scenes import ENVIRONMENTS
+
+    p.add_argument(
+        "--attempts",
+        type=int,
+        default=2000,
+        help="number of attempts, at least 8 per object (default 2000)",
+    )
+    p.add_argument("--env", default="hole", choices=ENVIRONMENTS, help="environment (default hole)")
+    p.add_argument("--seed", type=_args.seed, default=0, help="seed (default 0)")
     p.add_argument(
         "--objects",
         default="cylinder,hexagon,ellipse,cuboid",
@@ -34,13 +44,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--grasp-tilt-deg",
-        type=float,
+        type=_args.real(),
         default=None,
         help="range (+-) of the in-grasp tilt noise, degrees (default: the env's, 2)",
     )
     p.add_argument(
         "--grasp-x-offset-mm",
-        type=float,
+        type=_args.real(),
         default=None,
         help="range (+-) of the grasp's offset along the pads, mm (default: the env's, 1)",
     )
@@ -52,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "and kernel readouts only)",
     )
     p.add_argument(
-        "--net-seed", type=int, default=0, help="seed of the network readout (default 0)"
+        "--net-seed", type=_args.seed, default=0, help="seed of the network readout (default 0)"
     )
     p.add_argument("--out", type=Path, default=Path("runs/probe"), help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
@@ -66,17 +76,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tactinsert import atomic_io
+    from tactinsert.objects import all_objects
     from tactinsert.probe import ProbeConfig, markdown, run_probe
     from tactinsert.probe_net import NetConfig
     from tactinsert.robot import GraspVariation
 
+    catalogue = tuple(o.name for o in all_objects())
     objs = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+    unknown = [o for o in objs if o not in catalogue]
+    if unknown or not objs:
+        raise UsageError(
+            f"--objects: unknown {', '.join(unknown) or repr(args.objects)}; expected a "
+            f"comma-separated list from {', '.join(catalogue)}"
+        )
     if args.attempts < 8 * len(objs):
-        raise ValueError(
+        raise UsageError(
             f"--attempts: expected at least 8 per object ({8 * len(objs)}), got {args.attempts}"
         )
     if args.net_epochs is not None and args.net_epochs < 0:
-        raise ValueError(f"--net-epochs: expected >= 0, got {args.net_epochs}")
+        raise UsageError(f"--net-epochs: expected >= 0, got {args.net_epochs}")
     epochs = {} if args.net_epochs is None else {"epochs": args.net_epochs}
     net = NetConfig(seed=args.net_seed, **epochs) if args.net_epochs != 0 else None
     grasp = {}
@@ -86,8 +104,9 @@ def run(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{flag}: expected a finite value >= 0, got {value}")
+                raise UsageError(f"{flag}: expected a finite value >= 0, got {value}")
             grasp[name] = value * unit
+    atomic_io.check_writable(args.out, folder=True)
     cfg = ProbeConfig(
         attempts=args.attempts,
         env=args.env,

@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from tactinsert import atomic_io
+from tactinsert.commands import _args
+from tactinsert.commands._args import UsageError
 
 DEFAULT_REAL_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "real"
 
@@ -34,27 +36,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--object", default="cylinder", help="catalogue object name")
     p.add_argument(
         "--pose",
+        type=pose_arg,
         default=None,
         help="x,y,z,roll,pitch,yaw in mm and deg, the object in the pad frame (use --pose=-1,...)",
     )
     p.add_argument(
-        "--grasp-pose", default=None, help="pose when the grasp formed (default: --pose, no shear)"
+        "--grasp-pose",
+        type=pose_arg,
+        default=None,
+        help="pose when the grasp formed, with --pose (default: --pose, no shear)",
     )
     p.add_argument(
-        "--press", type=float, default=1.0, help="press depth in mm when --pose is omitted"
+        "--press",
+        type=press_mm,
+        default=1.0,
+        help="press depth in mm when --pose is omitted: more than 0 (contact), at most the "
+        "gel's thickness",
     )
     p.add_argument(
         "--shift",
-        type=float,
+        type=_args.real(),
         nargs=2,
         default=(0.0, 0.0),
         metavar=("DX", "DY"),
         help="in-plane shift (mm) of the object since the grasp, when --pose is omitted",
     )
     p.add_argument(
-        "--twist", type=float, default=0.0, help="in-plane rotation (deg) since the grasp"
+        "--twist",
+        type=_args.real(-180.0, 180.0, why="an angle in degrees"),
+        default=0.0,
+        help="in-plane rotation (deg) since the grasp, in [-180, 180]",
     )
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--seed", type=_args.seed, default=0, help="noise seed")
     p.add_argument(
         "--out",
         type=Path,
@@ -78,6 +91,28 @@ def parse_pose(text: str) -> np.ndarray:
         raise ValueError(f"--pose: expected 6 finite numbers x,y,z,roll,pitch,yaw, got {text!r}")
     x, y, z = (c * 1e-3 for c in v[:3])
     return pose_from_euler(x, y, z, *np.radians(v[3:]))
+
+
+def pose_arg(text: str) -> np.ndarray:
+    """An argparse type: :func:`parse_pose` of ``text``, its refusal as a UsageError."""
+    try:
+        return parse_pose(text)
+    except ValueError as exc:
+        raise UsageError(str(exc).removeprefix("--pose: ")) from None
+
+
+def press_mm(text: str) -> float:
+    """An argparse type: a press depth in mm, in (0, the gel's thickness]."""
+    from tactinsert.sensor_model import SensorConfig
+
+    gel_mm = 1e3 * SensorConfig().gel_thickness
+    return _args.real(
+        0.0,
+        gel_mm,
+        lo_open=True,
+        why="0 or less is no contact; beyond the gel's thickness the object would press "
+        "through the gel into its rigid backing",
+    )(text)
 
 
 def _png(path: Path, rgb: np.ndarray) -> None:
@@ -123,9 +158,10 @@ def render_frame(args: argparse.Namespace) -> int:
     from tactinsert.sensor_model import GelSlimSim, SensorConfig, side_contact_pose
 
     get_object(args.object)
+    out = atomic_io.check_writable(args.out or Path("runs/render"), folder=True)
     if args.pose is not None:
-        pose = parse_pose(args.pose)
-        grasp = parse_pose(args.grasp_pose) if args.grasp_pose else pose
+        pose = args.pose
+        grasp = args.grasp_pose if args.grasp_pose is not None else pose
     else:
         grasp = side_contact_pose(args.object, args.press * 1e-3)
         pose = side_contact_pose(
@@ -135,7 +171,6 @@ def render_frame(args: argparse.Namespace) -> int:
             args.shift[1] * 1e-3,
             np.radians(args.twist),
         )
-    out = args.out or Path("runs/render")
     cfg = SensorConfig()
     sim = GelSlimSim(cfg, seed=args.seed)
     ref = sim.reference_frame()
@@ -209,6 +244,7 @@ def render_sheet(args: argparse.Namespace) -> int:
 
     from tactinsert.sensor_model import GelSlimSim, side_contact_pose
 
+    out = atomic_io.check_writable(args.out or Path("docs/img"), folder=True)
     real_dir = args.real_dir / "gelslim3"
     names = [
         ("ref.jpg", "real: reference"),
@@ -245,11 +281,17 @@ def render_sheet(args: argparse.Namespace) -> int:
     sheet = cv2.resize(
         sheet, (sheet.shape[1] * 2 // 3, sheet.shape[0] * 2 // 3), interpolation=cv2.INTER_AREA
     )
-    out = args.out or Path("docs/img")
     _png(out / "rendered_vs_real.png", sheet)
     print(f"wrote {out / 'rendered_vs_real.png'} (top: real GelSlim 3.0, bottom: rendered)")
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.grasp_pose is not None and args.pose is None:
+        raise UsageError(
+            "--grasp-pose: needs --pose (without --pose the grasp is the side contact that "
+            "--press, --shift and --twist describe)"
+        )
+    if args.sheet and args.pose is not None:
+        raise UsageError("--sheet: renders its own fixed poses; drop --pose and --grasp-pose")
     return render_sheet(args) if args.sheet else render_frame(args)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 from tactinsert import paper
+from tactinsert.commands import _args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,17 +24,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quick", action="store_true", help="reduced budget (the make demo job)")
     p.add_argument("--out", type=Path, default=None, help="runs/reproduce (runs/demo with --quick)")
-    p.add_argument("--seed", type=int, default=0, help="seed of training and evaluation (0)")
-    p.add_argument("--trials", type=int, default=None, help="trials per object (250; 25 quick)")
+    p.add_argument("--seed", type=_args.seed, default=0, help="seed of training and evaluation (0)")
+    p.add_argument(
+        "--trials", type=_args.integer(1), default=None, help="trials per object (250; 50 quick)"
+    )
     p.add_argument(
         "--policies",
+        type=_args.names(paper.POLICIES, "policies"),
         default=None,
         help="comma-separated subset of rl_star,sl,rl_no_curriculum,rl_rgb,rl_ft (default all)",
     )
     p.add_argument(
         "--workers",
-        type=int,
-        default=os.cpu_count() or 1,
+        type=_args.workers,
+        default=_args.cpu_count(),
         help="evaluation processes (default: the number of cores); the table does not depend on it",
     )
     p.add_argument(
@@ -49,7 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tactinsert.reproduce import ReproduceConfig, reproduce
+    from tactinsert import atomic_io
+    from tactinsert.reproduce import STATE_FILE, ReproduceConfig, reproduce
 
     if args.quick:
         cfg = ReproduceConfig.quick_preset(out=args.out, seed=args.seed)
@@ -57,16 +61,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = ReproduceConfig(out=args.out or Path("runs/reproduce"), seed=args.seed)
     if args.trials is not None:
         cfg.trials = args.trials
+    atomic_io.check_fresh_folder(
+        cfg.out, (STATE_FILE,), "use another --out (a reproduction resumes only its own folder)"
+    )
     if args.policies:
-        names = tuple(n.strip() for n in args.policies.split(",") if n.strip())
-        bad = [n for n in names if n not in paper.POLICIES]
-        if bad or not names:
-            raise ValueError(
-                f"--policies: unknown {bad}; expected from {', '.join(paper.POLICIES)}"
-            )
-        cfg.policies = names
-    if args.workers < 1:
-        raise ValueError(f"--workers: expected >= 1, got {args.workers}")
+        cfg.policies = args.policies
     cfg.workers = args.workers
     cfg.overlap = args.overlap
     cfg.progress = not args.no_progress

@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tactinsert import atomic_io, scenes
 
+    atomic_io.check_writable(args.out, folder=False)
     xml = scenes.scene_xml(args.env, args.object)
     mujoco.MjModel.from_xml_string(xml)  # refuse to write a scene MuJoCo cannot compile
     atomic_io.write_text(args.out, xml)

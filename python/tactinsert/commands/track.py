@@ -22,9 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from tactinsert.commands import _args
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MARKERS_HEADER = ("frame", "marker", "row", "col", "x0", "y0", "x", "y", "tracked")
 SLIP_HEADER = ("frame", "contact", "slip", "deviating", "rotation_deg")
+MAX_CHUNK = 4096
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,15 +46,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="reference frame: an index into INPUT or an image file (default: frame 0)",
     )
     p.add_argument(
-        "--arrow-scale", type=float, default=3.0, help="length of drawn arrows per pixel of flow"
+        "--arrow-scale",
+        type=_args.real(0.0, lo_open=True, why="arrows of length 0 or pointing back show nothing"),
+        default=3.0,
+        help="length of drawn arrows per pixel of flow (> 0)",
     )
     p.add_argument("--no-images", action="store_true", help="skip the annotated PNG sequence")
     p.add_argument(
         "--chunk",
-        type=int,
+        type=_args.integer(
+            1, MAX_CHUNK, "a chunk's frames are held in memory at once, 0.9 MB per 640 x 480 frame"
+        ),
         default=64,
         metavar="N",
-        help="frames read, tracked and written at a time (bounds the memory; default 64)",
+        help=f"frames read, tracked and written at a time (bounds the memory; 1 to {MAX_CHUNK}, "
+        "default 64)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)
@@ -311,11 +320,10 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     from tqdm import tqdm
 
-    from tactinsert.atomic_io import atomic_open, write_bytes
+    from tactinsert.atomic_io import atomic_open, check_writable, write_bytes
     from tactinsert.tracking import MarkerTracker
 
-    if args.chunk < 1:
-        raise ValueError(f"--chunk: expected at least 1 frame, got {args.chunk}")
+    out: Path = check_writable(args.out, folder=True)
     progress = not args.no_progress
     source = FrameSource(args.input)
     reference_frame = _reference(source, args.reference)
@@ -323,7 +331,6 @@ def run(args: argparse.Namespace) -> int:
     tracker = MarkerTracker.from_reference(reference_frame)
     ref = tracker.reference
     stream = tracker.stream()
-    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     series = Series()
     n = 0

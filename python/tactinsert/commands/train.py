@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import errno
 from pathlib import Path
+
+from tactinsert.commands import _args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -23,8 +26,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="rl_star, sl, rl_no_curriculum, rl_rgb, rl_ft, or NAME_quick (smaller, demo-sized)",
     )
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/CONFIG)")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's, 0)")
-    p.add_argument("--budget", type=int, default=None, help="total RL attempts (default: config's)")
+    p.add_argument("--seed", type=_args.seed, default=None, help="seed (default: the config's, 0)")
+    p.add_argument(
+        "--budget",
+        type=_args.integer(1),
+        default=None,
+        help="total RL attempts (default: config's)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument(
         "--fake-env",
@@ -38,10 +46,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from tactinsert import atomic_io
     from tactinsert.training import get_config, train
 
     out = args.out or Path("runs") / args.config
     cfg = get_config(args.config)
+    if args.resume:
+        atomic_io.check_writable(out, folder=True)
+    else:
+        resume = f"tactinsert train --config {args.config} --out {out} --resume"
+        if (out / "checkpoint.pt").is_file():
+            raise atomic_io.WriteError(
+                errno.EEXIST,
+                f"it holds a run with a checkpoint; continue it with: {resume}, or use another "
+                "--out",
+                str(out),
+            )
+        # A run folder without a checkpoint (stopped before its first one) starts again.
+        atomic_io.check_fresh_folder(out, ("config.json",), "use another --out")
     if args.fake_env:
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend="fake"))
     run_dir = train(

@@ -54,7 +54,7 @@ class NetworkConfig:
     # The critic also sees which environment a transition is from (a one-hot of the four, after
     # the error). Not in the paper, whose critic sees the error alone; with a curriculum its
     # replay holds the walls' transitions beside the hole's, where the same error and action
-    # have other outcomes (docs/results.md, session 11).
+    # have other outcomes (docs/results.md, "Agents and training").
     critic_env: bool = False
 
 
@@ -89,25 +89,19 @@ class CalibrationConfig:
     corrective action -error / ACTION_SCALE best, the rule of the SL fit) or "critic" (those the
     critic values most). The same episodes are then run with the proposed gains, which are
     adopted only if their mean return is higher (else the policy is the actor as trained).
-    Regression is the default: on session 4's RL*, two draws of episodes gave it the same gains
-    within 0.06 and the same success (86.2 / 86.3 % on the training objects), the critic's
-    varied by up to 0.35 per output (85.5 / 83.9 %); the check is there because a one-step fit
-    can stop a policy whose steps help over several (the demo's quick RL*: gains 0, 0, 0;
-    docs/results.md, session 5). With ``single_outputs``, a proposal that is not adopted is
-    followed by each of its gains alone (the others left at 1) on the same episodes, and the one
-    that returns most, if more than the actor as trained, is adopted: a seed-2 RL* whose
-    proposal (0.34, 0, 0) would have stopped its y steps was left moving its yaw at random
-    (docs/results.md, session 6). Last, a yaw sweep over the attempts (``yaw_sweep_deg``) is
-    tried on top of the gains kept: the actors cannot read the yaw's sign, so they do not turn
-    (docs/results.md, session 8). Then, with ``xy_bound``, the hand's travel from an episode's
+    Regression is the default: it varies less between draws of episodes than the critic's rule;
+    the check is there because a one-step fit can stop a policy whose steps help over several.
+    With ``single_outputs``, a proposal that is not adopted is followed by each of its gains
+    alone (the others left at 1) on the same episodes, and the one that returns most, if more
+    than the actor as trained, is adopted. Last, a yaw sweep over the attempts
+    (``yaw_sweep_deg``) is tried on top of the gains kept: the actors cannot read the yaw's
+    sign, so they do not turn. Then, with ``xy_bound``, the hand's travel from an episode's
     start is bounded by the box where the training's errors put the target (``env.xy_range``
     turned by up to ``env.theta_range``: ``agents.search.bound_radius``) on top of what was
-    kept, kept if it returns more (docs/results.md, sessions 9 and 10)."""
+    kept, kept if it returns more. docs/results.md ("Agents and training") has the measurements."""
 
     # 0: no calibration, the policy is the actor as trained. Every choice is made on the same
-    # episodes, paired; at 80 they decided the sweep and the bound by chance (a retrained RL*
-    # refused a sweep that returned 2.58 -> 4.01 on 240, 4 of 5 runs refused a bound that helped
-    # them on the Table I trials: docs/results.md, sessions 9.4 and 10).
+    # episodes, paired; 240 because at 80 the choices of the sweep and the bound were chance.
     episodes: int = 240
     method: str = "regression"
     grid: int = 21  # gains tried per output, evenly spaced in [0, 1]
@@ -285,8 +279,8 @@ class TrainConfig:
     # TD3 learns from every sampled transition under a mirror symmetry of its environment drawn
     # per row (``tactinsert.agents.symmetry``; flow and F/T); with algo "sl", the SL regression
     # from every batch row likewise (RL's bootstrap fit is not augmented). Not in the paper; on
-    # in the named flow and F/T RL configs since session 13 (docs/results.md 13.2), off here so
-    # that a config of an older run, which lacks the key, reads as it was trained.
+    # in the named flow and F/T RL configs, off here so that a config of a run trained without
+    # it, which lacks the key, reads as it was trained.
     augment_symmetry: bool = False
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -8,6 +8,11 @@ x; corner: x, y; U: x, theta; hole: all) drives its own spatial pattern of "flow
 ramp up over the contact as a press would. A success is an error within the clearance on every
 constrained axis. Nothing here is physics; it is only learnable, which is what the trainer's tests
 need.
+
+``inserted_start`` is the real env's: with "redraw" (default) a sampled start that is already a
+success is drawn again (``info["inserted_starts"]`` counts them; a given ``options["error"]`` that
+is a success raises ``tactinsert.env.InsertedAtReset``), with "report" reset returns it with
+``info["done_at_reset"]`` and ``step`` then raises ``RuntimeError``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from tactinsert.env import INSERTED_START, MAX_START_DRAWS, InsertedAtReset
 from tactinsert.reward import RewardConfig, error_norm, outcome
 
 ENVIRONMENTS = ("line_wall", "corner_wall", "u_wall", "hole")
@@ -48,9 +54,16 @@ class FakeInsertionEnv(gym.Env):
         theta_range: float = math.radians(10.0),
         seed: int | None = None,
         noise: float = 0.05,
+        inserted_start: str = "redraw",
     ) -> None:
         if obs_mode not in OBS_SHAPES:
             raise ValueError(f"obs_mode: expected one of {sorted(OBS_SHAPES)}, got {obs_mode!r}")
+        if inserted_start not in INSERTED_START:
+            raise ValueError(
+                f"inserted_start: expected one of {INSERTED_START}, got {inserted_start!r}"
+            )
+        self.inserted_start = inserted_start
+        self._inserted_starts = 0
         self.env_name = env
         self.objects = (objects,) if isinstance(objects, str) else tuple(objects)
         self.obs_mode = obs_mode
@@ -98,6 +111,8 @@ class FakeInsertionEnv(gym.Env):
             "blocked": blocked,
             "blocked_truth": blocked,
             "unstable": False,
+            "inserted_starts": self._inserted_starts,
+            "unstable_starts": 0,
         }
 
     def _success(self) -> bool:
@@ -117,11 +132,26 @@ class FakeInsertionEnv(gym.Env):
             self._object = str(options["object"])
         else:
             self._object = self.objects[int(self.np_random.integers(len(self.objects)))]
-        if "error" in options:
-            self._error = np.asarray(options["error"], np.float64).reshape(3).copy()
+        r = np.array([self.xy_range, self.xy_range, self.theta_range])
+        self._inserted_starts = 0
+        for _ in range(MAX_START_DRAWS):
+            if "error" in options:
+                self._error = np.asarray(options["error"], np.float64).reshape(3).copy()
+            else:
+                self._error = self.np_random.uniform(-r, r)
+            if self.inserted_start == "report" or not self._success():
+                break
+            if "error" in options:
+                raise InsertedAtReset(
+                    f"reset: options['error'] = {tuple(self._error)} is a success at the first "
+                    "attempt and cannot be drawn again; pass inserted_start='report'"
+                )
+            self._inserted_starts += 1
         else:
-            r = np.array([self.xy_range, self.xy_range, self.theta_range])
-            self._error = self.np_random.uniform(-r, r)
+            raise RuntimeError(
+                f"reset: {MAX_START_DRAWS} starts drawn in a row were successes at the first "
+                "attempt; widen the ranges or pass inserted_start='report'"
+            )
         self._attempts = 1  # reset makes the first attempt, as the real env does
         self._done_at_reset = self._success()
         info = self._info(blocked=not self._done_at_reset)
@@ -131,9 +161,10 @@ class FakeInsertionEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.nan_to_num(np.asarray(action, np.float64).reshape(3)), -1.0, 1.0)
         if self._done_at_reset:
-            info = self._info(blocked=False)
-            info["done_at_reset"] = True
-            return self._observe(), 0.0, True, False, info
+            raise RuntimeError(
+                "step: the episode ended at reset (info['done_at_reset'], "
+                "inserted_start='report'); call reset() to start the next one"
+            )
         prev = self._error.copy()
         self._error = self._error + a * self.ACTION_SCALE
         self._attempts += 1

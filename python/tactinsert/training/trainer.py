@@ -89,6 +89,9 @@ def make_env(cfg: TrainConfig, env_name: str) -> Any:
         "xy_range": e.xy_range,
         "theta_range": e.theta_range,
         "seed": cfg.seed,
+        # a start whose first attempt inserts is the trial's success with zero actions (the
+        # paper's protocol): reset reports it, and the episode loops skip it
+        "inserted_start": "report",
         **e.kwargs,
     }
     if e.backend == "fake":
@@ -99,8 +102,16 @@ def make_env(cfg: TrainConfig, env_name: str) -> Any:
         import gymnasium as gym
 
         import tactinsert.env  # noqa: F401  (registers tactinsert/Insertion-v0)
+        from tactinsert.reward import RewardConfig
 
-        return gym.make("tactinsert/Insertion-v0", disable_env_checker=True, **kwargs)
+        # the TimeLimit never cuts an episode before the env's own truncation (tactinsert.env)
+        steps = (kwargs.get("reward") or RewardConfig()).max_attempts
+        return gym.make(
+            "tactinsert/Insertion-v0",
+            max_episode_steps=steps,
+            disable_env_checker=True,
+            **kwargs,
+        )
     raise ValueError(f"env.backend: expected 'sim' or 'fake', got {e.backend!r}")
 
 
