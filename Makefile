@@ -9,12 +9,12 @@ DEMO_OUT ?= runs/demo
 # pip (and maturin's install of the dependencies) takes the versions of the published results
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: demo test setup build rust-test rust-lint py-test lint bench clean
+.PHONY: demo test setup build rust-test rust-lint py-test lint docs bench clean
 
 demo: build
 	$(VENV)/bin/tactinsert reproduce --quick --out $(DEMO_OUT)
 
-test: build rust-lint rust-test lint py-test
+test: build rust-lint rust-test lint py-test docs
 
 # .venv with pip and maturin; the package's own dependencies come from pyproject.toml.
 $(VENV)/.stamp-venv:
@@ -43,6 +43,15 @@ lint: setup
 
 py-test: build
 	$(PY) -m pytest -q tests
+
+# The API reference, from the docstrings, into target/apidocs/ (index.html). Warnings are errors,
+# so a docstring pdoc cannot render fails; tests/test_docs.py checks the cross-references.
+docs: build
+	rm -rf target/apidocs
+	$(PY) -W error -m pdoc --docformat markdown -o target/apidocs $$($(PY) -c \
+	  "import pkgutil, tactinsert; print(' '.join('tactinsert.' + m.name \
+	  for m in pkgutil.iter_modules(tactinsert.__path__) if not m.name.startswith('_')))")
+	@echo "API reference: target/apidocs/index.html"
 
 bench: build
 	cargo bench --workspace

@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
-from tactinsert.objects import get_object, mesh
-from tactinsert.sensor_model import GelSlimSim, SensorConfig, quat_to_matrix, side_contact_pose
+from tactinsert.sim.objects import get_object, mesh
+from tactinsert.sim.transforms import quat_to_matrix
+from tactinsert.tactile.sensor_model import GelSlimSim, SensorConfig, side_contact_pose
 
 OBJECT = "cylinder"
 
@@ -195,8 +196,8 @@ def frames_hash() -> str:
     serial and parallel: a speed-up that keeps it changed no output."""
     import hashlib
 
-    from tactinsert.objects import all_objects
-    from tactinsert.sensor_model import pose_from_euler
+    from tactinsert.sim.objects import all_objects
+    from tactinsert.sim.transforms import pose_from_euler
 
     cfgs = [
         SensorConfig(),
@@ -248,7 +249,7 @@ def env_render_cpu(attempts: int) -> dict[str, float]:
     env's own poses (mostly the grasped face over the whole pad), configs and call pattern. The
     env renders and tracks each frame in one pass (``GelSlimSim.render_and_track``, one thread);
     the renderer's share is what that call reports as ``render_s`` (timed around each frame)."""
-    from tactinsert.env import InsertionEnv
+    from tactinsert.envs.insertion import InsertionEnv
 
     calls: list[tuple[int, float]] = []
     orig = GelSlimSim.render_and_track

@@ -30,7 +30,7 @@ PAPER_ROBOT_ATTEMPTS_PER_S = 3000 / (8 * 3600)
 
 
 def replay_mb_per_3000() -> dict[str, float]:
-    from tactinsert.env import observation_space
+    from tactinsert.envs.config import observation_space
 
     out = {}
     for mode in ("flow", "rgb", "ft"):
@@ -44,7 +44,7 @@ def replay_mb_per_3000() -> dict[str, float]:
 def run(
     mode: str, attempts: int, env_name: str, seed: int, kept_only: bool = False, truth: bool = False
 ) -> dict[str, float]:
-    from tactinsert.env import InsertionEnv
+    from tactinsert.envs.insertion import InsertionEnv
 
     env = InsertionEnv(
         env=env_name,

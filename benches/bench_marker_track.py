@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from tactinsert import _native
-from tactinsert.tracking import MarkerTracker, track_acquisition
+from tactinsert.tactile.tracking import MarkerTracker, track_acquisition
 
 W, H, SPACING = 640, 480, 32.0
 HALF = (8.0, 4.0)  # half extent of a synthetic double-dot marker (dot radius 3.5, gap 8)

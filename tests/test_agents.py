@@ -690,11 +690,10 @@ def test_xy_bound_follows_the_hand_as_the_env_moves_it() -> None:
     random start (yaw error, object off the hand's centre) moved by ``attempt.apply_action``
     as ``env.step`` does (clipped, times ``ACTION_SCALE``); the hand's displacement from its
     start, seen in its start's frame, is ``bound.xy`` and stays within the radius."""
-    from tactinsert import env as E
-    from tactinsert.agents.search import ENV_ACTION_SCALE, XYBound
-    from tactinsert.attempt import apply_action, hand_pose_for_error
+    from tactinsert.agents.search import XYBound
+    from tactinsert.envs import insertion as E
+    from tactinsert.envs.attempt import apply_action, hand_pose_for_error
 
-    assert ENV_ACTION_SCALE == tuple(E.ACTION_SCALE)
     rng = np.random.default_rng(7)
     for _ in range(5):
         offset = tuple(rng.uniform(-0.002, 0.002, 2))

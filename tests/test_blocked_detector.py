@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tactinsert.sensors import BlockedDetector
+from tactinsert.tactile.detector import BlockedDetector
 
 T60 = np.arange(1, 31) / 60.0  # 30 frames at 60 fps
 
@@ -98,9 +98,10 @@ def _longest_run_s(evidence: list[bool], times: np.ndarray) -> float:
 
 def test_a_reading_carries_what_redecides_it() -> None:
     """A reading keeps the evidence, marker counts and spacings its decision was made from, so
-    that another detector setting can be scored on recorded attempts (benches/calibrate_detector):
-    its evidence and decision follow from them by the detector's documented rule, computed here."""
-    from tactinsert.env import InsertionEnv
+    that another detector setting can be scored on recorded attempts (``tactinsert probe
+    --calibrate-detector``): its evidence and decision follow from them by the detector's
+    documented rule, computed here."""
+    from tactinsert.envs.insertion import InsertionEnv
 
     # the centred start inserts at once: reported, not redrawn
     env = InsertionEnv(env="hole", objects=("cuboid",), obs_mode="flow", inserted_start="report")

@@ -9,7 +9,7 @@ import pytest
 
 from tactinsert import paper
 from tactinsert.cli import main
-from tactinsert.reproduce import BOOTSTRAP
+from tactinsert.reproduction.report import BOOTSTRAP
 from test_evaluation import fake_factory
 from test_reproduce import CountingLoader, StubTrainer
 
@@ -18,11 +18,11 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture()
 def stubbed_reproduce(monkeypatch):
-    """``tactinsert.reproduce.reproduce`` with the stub trainer, the counting loader and the
-    fake env of tests/test_reproduce.py in place of training and MuJoCo; the rest of the
+    """``tactinsert.reproduction.pipeline.reproduce`` with the stub trainer, the counting loader
+    and the fake env of tests/test_reproduce.py in place of training and MuJoCo; the rest of the
     pipeline (state file, evaluations, tables) is the real one. Yields the configurations the
     command passed and the stub trainer."""
-    import tactinsert.reproduce as R
+    import tactinsert.reproduction.pipeline as R
 
     real = R.reproduce
     seen: list = []

@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 
 from tactinsert import _native
-from tactinsert.sensor_model import (
-    GelSlimSim,
-    SensorConfig,
-    pose_from_euler,
-    quat_from_euler,
-    quat_mul,
-    side_contact_pose,
-)
+from tactinsert.sim.transforms import pose_from_euler, quat_from_euler, quat_mul
+from tactinsert.tactile.sensor_model import GelSlimSim, SensorConfig, side_contact_pose
 
 MPP = 0.025 / 640  # metres per pixel of the default config
 
@@ -361,8 +355,8 @@ def test_pose_helpers() -> None:
     assert p.shape == (7,) and np.linalg.norm(p[3:]) == pytest.approx(1.0)
     q = side_contact_pose("cuboid", 0.001)
     # Pressed 1 mm: the lowest vertex is 1 mm below the gel.
-    from tactinsert.objects import mesh
-    from tactinsert.sensor_model import quat_to_matrix
+    from tactinsert.sim.objects import mesh
+    from tactinsert.sim.transforms import quat_to_matrix
 
     v, _ = mesh("cuboid")
     z = (v @ quat_to_matrix(q[3:]).T)[:, 2] + q[2]

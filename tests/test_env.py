@@ -17,9 +17,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tactinsert  # noqa: F401  (registers tactinsert/Insertion-v0)
-from tactinsert import objects, scenes
-from tactinsert.env import ACTION_SCALE, InsertedAtReset, InsertionEnv
-from tactinsert.robot import GraspVariation
+from tactinsert.envs.config import ACTION_SCALE, InsertedAtReset
+from tactinsert.envs.insertion import InsertionEnv
+from tactinsert.sim import objects, scenes
+from tactinsert.sim.robot import GraspVariation
 
 CHEAP = {"obs_mode": "ft", "decide_by": "truth"}
 
@@ -210,8 +211,8 @@ def test_vector_envs(mode: str) -> None:
 
 def test_sensor_gel_friction_is_the_grasps() -> None:
     """One gel/object interface, one friction: the sensor slips at the grasp's ratio."""
-    from tactinsert.env import sensor_config_for
-    from tactinsert.sensor_model import SensorConfig
+    from tactinsert.envs.config import sensor_config_for
+    from tactinsert.tactile.sensor_model import SensorConfig
 
     ph = dataclasses.replace(scenes.GraspPhysics(), grip_friction=0.4)
     assert sensor_config_for(ph).friction == pytest.approx(0.4)

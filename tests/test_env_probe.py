@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tactinsert import probe
-from tactinsert.robot import GraspVariation
+from tactinsert.analysis import probe
+from tactinsert.sim.robot import GraspVariation
 
 
 def test_r2_by_hand() -> None:

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tactinsert import objects, scenes
-from tactinsert.env import InsertionEnv
+from tactinsert.envs.insertion import InsertionEnv
+from tactinsert.sim import objects, scenes
 
 # one attempt costs tens of ms: few examples, no deadline
 SETTINGS = settings(max_examples=20, deadline=None)
-BOUND_XY, BOUND_THETA = 0.012, math.radians(15.0)  # the episode's bounds (tactinsert.reward)
+BOUND_XY, BOUND_THETA = 0.012, math.radians(15.0)  # the episode's bounds (tactinsert.envs.reward)
 
 
 @pytest.fixture(scope="module")

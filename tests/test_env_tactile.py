@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from tactinsert import objects, scenes
-from tactinsert.env import FLOW_GRID, InsertionEnv
-from tactinsert.robot import GraspVariation
-from tactinsert.sensors import ReplaySensor, TrackingPath
+from tactinsert.envs.config import FLOW_GRID
+from tactinsert.envs.insertion import InsertionEnv
+from tactinsert.sim import objects, scenes
+from tactinsert.sim.robot import GraspVariation
+from tactinsert.tactile.sensors import ReplaySensor, TrackingPath
 
 NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
 

@@ -18,11 +18,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import tactinsert.env  # (importing tactinsert registers tactinsert/Insertion-v0)
-from tactinsert import objects, scenes
-from tactinsert.attempt import hand_pose_for_error
-from tactinsert.env import InsertedAtReset, InsertionEnv
-from tactinsert.robot import DescentConfig, Grasp, GraspVariation, MujocoRobot
+import tactinsert.envs.insertion  # (importing tactinsert registers tactinsert/Insertion-v0)
+from tactinsert.envs.attempt import hand_pose_for_error
+from tactinsert.envs.config import InsertedAtReset
+from tactinsert.envs.insertion import InsertionEnv
+from tactinsert.sim import objects, scenes
+from tactinsert.sim.robot import DescentConfig, Grasp, GraspVariation, MujocoRobot
 
 NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
 ROUND = ("cylinder", "big_bottle", "small_bottle")  # a yaw error moves no point of the outline
@@ -187,7 +188,8 @@ def test_redraw_of_a_given_inserting_error_raises() -> None:
 
 
 def test_redraw_gives_up_when_every_start_inserts(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(tactinsert.env, "MAX_START_DRAWS", 5)  # five attempts, not a hundred
+    # five attempts, not a hundred
+    monkeypatch.setattr(tactinsert.envs.insertion, "MAX_START_DRAWS", 5)
     env = InsertionEnv(**CHEAP, **TINY)
     with pytest.raises(RuntimeError, match="5 starts drawn in a row.*inserted_start='report'"):
         env.reset(seed=0)

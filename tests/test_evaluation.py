@@ -22,10 +22,15 @@ import numpy as np
 import pytest
 import torch
 
-from tactinsert import evaluation as ev
-from tactinsert import objects, paper
+from tactinsert import paper
 from tactinsert.agents import policy_payload
-from tactinsert.baselines import OraclePolicy, RandomPolicy, ZeroPolicy, make_scripted
+from tactinsert.agents.baselines import OraclePolicy, RandomPolicy, ZeroPolicy, make_scripted
+from tactinsert.evaluation import runner as ev
+from tactinsert.evaluation.protocol import EvalConfig, sample_trials
+from tactinsert.evaluation.results import TRIAL_FIELDS, load_result
+from tactinsert.evaluation.statistics import mcnemar_exact, paired_comparison, wilson_interval
+from tactinsert.evaluation.tables import markdown_table
+from tactinsert.sim import objects
 
 SCALE = np.array([0.004, 0.004, math.radians(8.0)])
 CLEAR = 0.0015
@@ -118,7 +123,7 @@ class FakeLearnedPolicy:
 
 
 def fake_factory(noise: float = 0.0, envs: list | None = None, frame: str = "gripper"):
-    def make(obs_mode: str, cfg: ev.EvalConfig) -> FakeInsertionEnv:
+    def make(obs_mode: str, cfg: EvalConfig) -> FakeInsertionEnv:
         env = FakeInsertionEnv(noise=noise, obs_mode=obs_mode, frame=frame)
         if envs is not None:
             envs.append(env)
@@ -134,27 +139,27 @@ SMALL = dict(objects=("cylinder", "cuboid", "charger"), trials=12, seed=3)
 def test_wilson_matches_hand_computation():
     # 8 of 10 at 95 %: z = 1.959964, z^2/n = 0.384146; centre = (0.8 + 0.192073) / 1.384146
     # = 0.716745; half = z * sqrt(0.016 + 0.0096036) / 1.384146 = 0.226572.
-    lo, hi = ev.wilson_interval(8, 10)
+    lo, hi = wilson_interval(8, 10)
     assert lo == pytest.approx(0.490162, abs=1e-5)
     assert hi == pytest.approx(0.943318, abs=1e-5)
     # 0 of n: lower 0, upper z^2 / (n + z^2).
     z2 = 1.959963984540054**2
-    lo0, hi0 = ev.wilson_interval(0, 250)
+    lo0, hi0 = wilson_interval(0, 250)
     assert lo0 == 0.0 and hi0 == pytest.approx(z2 / (250 + z2), rel=1e-9)
     # Mirror symmetry: (k, n) <-> (n - k, n).
-    lo1, hi1 = ev.wilson_interval(243, 250)
-    lo2, hi2 = ev.wilson_interval(7, 250)
+    lo1, hi1 = wilson_interval(243, 250)
+    lo2, hi2 = wilson_interval(7, 250)
     assert lo1 == pytest.approx(1 - hi2) and hi1 == pytest.approx(1 - lo2)
     # A wider interval at higher confidence, and the point estimate inside.
-    l99, h99 = ev.wilson_interval(8, 10, 0.99)
+    l99, h99 = wilson_interval(8, 10, 0.99)
     assert l99 < lo < 0.8 < hi < h99
     with pytest.raises(ValueError):
-        ev.wilson_interval(11, 10)
+        wilson_interval(11, 10)
 
 
 # ------------------------------------------------------------------ trial sampling
 def test_sampled_trials_follow_protocol_and_depend_only_on_seed_object_index():
-    a = ev.sample_trials("cuboid", 250, seed=0)
+    a = sample_trials("cuboid", 250, seed=0)
     assert a.errors.shape == (250, 3)
     assert np.all(np.abs(a.errors[:, :2]) <= paper.EVAL_XY_RANGE)
     assert np.all(np.abs(a.errors[:, 2]) <= paper.EVAL_THETA_RANGE)
@@ -162,21 +167,21 @@ def test_sampled_trials_follow_protocol_and_depend_only_on_seed_object_index():
     assert np.abs(a.errors[:, :2]).max() > 0.95 * paper.EVAL_XY_RANGE
     assert np.abs(a.errors[:, 2]).max() > 0.95 * paper.EVAL_THETA_RANGE
     assert np.all(np.abs(a.errors.mean(0) / [0.005, 0.005, paper.EVAL_THETA_RANGE]) < 0.15)
-    b = ev.sample_trials("cuboid", 250, seed=0)
+    b = sample_trials("cuboid", 250, seed=0)
     np.testing.assert_array_equal(a.errors, b.errors)
     np.testing.assert_array_equal(a.env_seeds, b.env_seeds)
     # Prefix-stable: 40 trials are the first 40 of 250.
-    c = ev.sample_trials("cuboid", 40, seed=0)
+    c = sample_trials("cuboid", 40, seed=0)
     np.testing.assert_array_equal(c.errors, a.errors[:40])
     # Other objects and other seeds give other trials.
-    assert not np.allclose(ev.sample_trials("cylinder", 40, 0).errors, c.errors)
-    assert not np.allclose(ev.sample_trials("cuboid", 40, 1).errors, c.errors)
+    assert not np.allclose(sample_trials("cylinder", 40, 0).errors, c.errors)
+    assert not np.allclose(sample_trials("cuboid", 40, 1).errors, c.errors)
     assert len(set(a.env_seeds.tolist())) == 250
 
 
 # ------------------------------------------------------------------ the loop
 def test_common_random_numbers_across_policies():
-    cfg = ev.EvalConfig(**SMALL)
+    cfg = EvalConfig(**SMALL)
     envs_a: list = []
     envs_b: list = []
     ra = ev.evaluate(
@@ -190,7 +195,7 @@ def test_common_random_numbers_across_policies():
     xb = [(t.object, t.x0, t.y0, t.theta0, t.env_seed) for t in rb.trials]
     assert xa == xb
     # ... and they are the sampled plan, whatever the policy is.
-    plan = ev.sample_trials("cuboid", 12, 3)
+    plan = sample_trials("cuboid", 12, 3)
     got = np.array([[t.x0, t.y0, t.theta0] for t in ra.trials if t.object == "cuboid"])
     np.testing.assert_array_equal(got, plan.errors)
     # The first attempt (in reset, before any action) is the same for both.
@@ -200,7 +205,7 @@ def test_common_random_numbers_across_policies():
 
 
 def test_evaluation_is_reproducible_bytes(tmp_path):
-    cfg = ev.EvalConfig(**SMALL)
+    cfg = EvalConfig(**SMALL)
     outs = []
     for k in range(2):
         res = ev.evaluate(RandomPolicy(seed=k), cfg, env_factory=fake_factory(0.7), progress=False)
@@ -210,7 +215,7 @@ def test_evaluation_is_reproducible_bytes(tmp_path):
     # A different seed gives a different table.
     res = ev.evaluate(
         RandomPolicy(),
-        ev.EvalConfig(**{**SMALL, "seed": 4}),
+        EvalConfig(**{**SMALL, "seed": 4}),
         env_factory=fake_factory(0.7),
         progress=False,
     )
@@ -219,9 +224,9 @@ def test_evaluation_is_reproducible_bytes(tmp_path):
 
 
 def test_zero_policy_succeeds_exactly_where_the_initial_error_fits():
-    cfg = ev.EvalConfig(objects=("cylinder",), trials=200, seed=0, xy_range=0.002, theta_range=0.07)
+    cfg = EvalConfig(objects=("cylinder",), trials=200, seed=0, xy_range=0.002, theta_range=0.07)
     res = ev.evaluate(ZeroPolicy(), cfg, env_factory=fake_factory(0.0), progress=False)
-    plan = ev.sample_trials("cylinder", 200, 0, 0.002, 0.07)
+    plan = sample_trials("cylinder", 200, 0, 0.002, 0.07)
     fits = (np.abs(plan.errors[:, 0]) <= CLEAR) & (np.abs(plan.errors[:, 1]) <= CLEAR)
     fits &= np.abs(plan.errors[:, 2]) <= CLEAR_TH
     assert 0 < fits.sum() < 200
@@ -229,7 +234,7 @@ def test_zero_policy_succeeds_exactly_where_the_initial_error_fits():
     assert r.successes == fits.sum() and r.success_rate == pytest.approx(fits.mean())
     assert r.first_attempt == fits.sum()  # all at the reset's attempt
     assert r.mean_attempts == 1.0
-    assert (r.ci_low, r.ci_high) == pytest.approx(ev.wilson_interval(int(fits.sum()), 200))
+    assert (r.ci_low, r.ci_high) == pytest.approx(wilson_interval(int(fits.sum()), 200))
     # Every failure ran to the 15-attempt limit.
     assert all(
         t.attempts == 15 and t.outcome == "max_attempts" for t in res.trials if not t.success
@@ -238,7 +243,7 @@ def test_zero_policy_succeeds_exactly_where_the_initial_error_fits():
 
 
 def test_oracle_inserts_in_the_attempts_its_reach_needs():
-    cfg = ev.EvalConfig(objects=("cuboid", "paper_box"), trials=30, seed=1, xy_range=0.011)
+    cfg = EvalConfig(objects=("cuboid", "paper_box"), trials=30, seed=1, xy_range=0.011)
     oracle = OraclePolicy(action_scale=SCALE, frame="target")
     res = ev.evaluate(oracle, cfg, env_factory=fake_factory(frame="target"), progress=False)
     assert all(r.success_rate == 1.0 for r in res.objects)
@@ -258,7 +263,7 @@ def test_oracle_inserts_in_the_attempts_its_reach_needs():
 
 def test_gripper_frame_oracle_corrects_in_one_move_where_the_target_frame_one_does_not():
     # Errors within one action's reach: the gripper-frame oracle needs exactly reset + 1 move.
-    cfg = ev.EvalConfig(objects=("cuboid",), trials=40, seed=2, xy_range=0.0025)
+    cfg = EvalConfig(objects=("cuboid",), trials=40, seed=2, xy_range=0.0025)
     good = ev.evaluate(OraclePolicy(SCALE), cfg, env_factory=fake_factory(), progress=False)
     assert good.objects[0].success_rate == 1.0
     assert {t.attempts for t in good.trials if abs(t.theta0) > CLEAR_TH} == {2}
@@ -280,7 +285,7 @@ def test_diverging_policy_is_recorded_as_diverged_with_mean_attempts_nan():
         def act(self, obs):
             return np.sign(obs[0, :3, 0, 0] + 1e-9).astype(np.float32)
 
-    cfg = ev.EvalConfig(objects=("hexagon",), trials=10, seed=5, theta_range=0.2)
+    cfg = EvalConfig(objects=("hexagon",), trials=10, seed=5, theta_range=0.2)
     res = ev.evaluate(Away(), cfg, env_factory=fake_factory(), progress=False)
     fits = [
         abs(t.x0) <= CLEAR and abs(t.y0) <= CLEAR and abs(t.theta0) <= CLEAR_TH for t in res.trials
@@ -288,7 +293,7 @@ def test_diverging_policy_is_recorded_as_diverged_with_mean_attempts_nan():
     assert not any(fits)  # with this seed none inserts at the reset's attempt
     assert all(t.outcome == "diverged" and not t.success for t in res.trials)
     assert res.objects[0].diverged == 10 and math.isnan(res.objects[0].mean_attempts)
-    assert "– " in ev.markdown_table([res]) or "/ –" in ev.markdown_table([res])
+    assert "– " in markdown_table([res]) or "/ –" in markdown_table([res])
 
 
 def test_protocol_cap_applies_even_if_env_never_truncates():
@@ -297,25 +302,25 @@ def test_protocol_cap_applies_even_if_env_never_truncates():
             o, r, term, _, info = super().step(action)
             return o, r, term, False, info
 
-    cfg = ev.EvalConfig(objects=("cylinder",), trials=5, seed=0, max_attempts=4, xy_range=0.01)
+    cfg = EvalConfig(objects=("cylinder",), trials=5, seed=0, max_attempts=4, xy_range=0.01)
     res = ev.evaluate(ZeroPolicy(), cfg, env_factory=lambda m, c: NoTrunc(), progress=False)
     assert max(t.attempts for t in res.trials) == 4
 
 
 def test_write_and_load_round_trip_and_table_contents(tmp_path):
-    cfg = ev.EvalConfig(**SMALL)
+    cfg = EvalConfig(**SMALL)
     res = ev.evaluate(
         FakeLearnedPolicy(), cfg, name="rl_star", env_factory=fake_factory(0.5), progress=False
     )
     paths = res.write(tmp_path)
-    back = ev.load_result(tmp_path)
+    back = load_result(tmp_path)
     assert back.policy == "rl_star" and back.config == cfg
     assert repr(back.objects) == repr(res.objects)  # repr: NaN == NaN
     assert back.trials == res.trials  # floats survive exactly (written with repr)
     with paths["trials"].open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 36 and set(rows[0]) == set(ev.TRIAL_FIELDS)
-    md = ev.markdown_table([res], with_paper=True)
+    assert len(rows) == 36 and set(rows[0]) == set(TRIAL_FIELDS)
+    md = markdown_table([res], with_paper=True)
     assert "| RL* | ours |" in md and "| | paper | 97.1 / 2.96 |" in md.replace("|  |", "| |")
     assert "Phone charger" in md and "96.8 / 2.55" in md  # the paper's charger cell
 
@@ -329,20 +334,20 @@ def test_scripted_names_and_errors():
     with pytest.raises(FileNotFoundError):
         ev.load_any("/no/such/run")
     with pytest.raises(ValueError):
-        ev.EvalConfig(trials=0)
+        EvalConfig(trials=0)
 
 
 def test_a_seed_outside_32_bits_is_refused_not_folded():
     """The seed is one 32-bit word of the trials' seed sequence: s and s + 2**32 would give the
     same trials, so anything outside [0, 2**32) is an error, at the config and at sampling."""
-    top = ev.sample_trials("cuboid", 3, 2**32 - 1)
-    assert not np.allclose(top.errors, ev.sample_trials("cuboid", 3, 0).errors)
+    top = sample_trials("cuboid", 3, 2**32 - 1)
+    assert not np.allclose(top.errors, sample_trials("cuboid", 3, 0).errors)
     for bad in (-1, 2**32, 2**32 + 5, 1.5, True):
         with pytest.raises(ValueError, match="seed"):
-            ev.EvalConfig(seed=bad)
+            EvalConfig(seed=bad)
         with pytest.raises(ValueError, match="seed"):
-            ev.sample_trials("cuboid", 3, bad)
-    assert ev.EvalConfig(seed=np.int64(7)).seed == 7
+            sample_trials("cuboid", 3, bad)
+    assert EvalConfig(seed=np.int64(7)).seed == 7
 
 
 def test_random_policy_is_reseeded_per_trial():
@@ -406,7 +411,7 @@ def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     _write_tiny_flow_checkpoint(run / "policy.pt")
-    cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=5, seed=11)
+    cfg = EvalConfig(objects=("cylinder", "cuboid"), trials=5, seed=11)
     tables = []
     for k in range(2):
         pol, name, src = ev.load_any(run)
@@ -419,34 +424,34 @@ def test_same_checkpoint_and_seed_give_the_same_table(tmp_path):
 
 def test_mcnemar_exact_matches_hand_computation():
     # b=8, c=1: p = 2 * (C(9,0) + C(9,1)) / 2^9 = 20 / 512.
-    assert ev.mcnemar_exact(8, 1) == pytest.approx(20 / 512)
-    assert ev.mcnemar_exact(1, 8) == ev.mcnemar_exact(8, 1)
-    assert ev.mcnemar_exact(0, 0) == 1.0 and ev.mcnemar_exact(3, 3) == 1.0
-    assert ev.mcnemar_exact(10, 0) == pytest.approx(2 / 1024)
+    assert mcnemar_exact(8, 1) == pytest.approx(20 / 512)
+    assert mcnemar_exact(1, 8) == mcnemar_exact(8, 1)
+    assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
+    assert mcnemar_exact(10, 0) == pytest.approx(2 / 1024)
 
 
 def test_paired_comparison_pairs_crn_trials_and_rejects_mismatched_ones():
-    cfg = ev.EvalConfig(**SMALL)
+    cfg = EvalConfig(**SMALL)
     good = ev.evaluate(FakeLearnedPolicy(0.9), cfg, env_factory=fake_factory(0.5), progress=False)
     weak = ev.evaluate(FakeLearnedPolicy(0.2), cfg, env_factory=fake_factory(0.5), progress=False)
-    c = ev.paired_comparison(good.trials, weak.trials)
+    c = paired_comparison(good.trials, weak.trials)
     assert c.n == 36
     assert c.a_success == pytest.approx(good.mean_success(cfg.objects))
     only_a = sum(a.success and not b.success for a, b in zip(good.trials, weak.trials, strict=True))
-    assert c.only_a == only_a and c.p_value == ev.mcnemar_exact(c.only_a, c.only_b)
-    assert ev.paired_comparison(good.trials, weak.trials, ["cuboid"]).n == 12
+    assert c.only_a == only_a and c.p_value == mcnemar_exact(c.only_a, c.only_b)
+    assert paired_comparison(good.trials, weak.trials, ["cuboid"]).n == 12
     other = ev.evaluate(
         FakeLearnedPolicy(0.2),
-        ev.EvalConfig(**{**SMALL, "seed": 9}),
+        EvalConfig(**{**SMALL, "seed": 9}),
         env_factory=fake_factory(0.5),
         progress=False,
     )
     with pytest.raises(ValueError, match="different initial"):
-        ev.paired_comparison(good.trials, other.trials)
+        paired_comparison(good.trials, other.trials)
 
 
 # Larger errors than the protocol's, so that the trials need moves (seed 0: 6, 10, 1 attempts).
-SIM_CFG = ev.EvalConfig(objects=("cuboid",), trials=3, seed=0, xy_range=0.008, theta_range=0.2)
+SIM_CFG = EvalConfig(objects=("cuboid",), trials=3, seed=0, xy_range=0.008, theta_range=0.2)
 
 
 @pytest.fixture(scope="module")
@@ -478,7 +483,7 @@ def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path, s
     assert all(t.inserted_truth is not None for t in orc.trials)
     moved = [t for t in orc.trials if t.attempts > 1]
     assert moved and all(t.inserted_truth for t in moved)
-    assert "Successes that the simulator confirms" in ev.markdown_table([orc])
+    assert "Successes that the simulator confirms" in markdown_table([orc])
     # Common random numbers: the first attempt (in reset) came out the same for both policies.
     assert [t.attempts == 1 and t.success for t in orc.trials] == [
         t.attempts == 1 and t.success for t in runs[0]
@@ -503,7 +508,7 @@ def test_real_env_every_oracle_success_is_a_true_insertion(sim_oracle):
 def test_workers_give_the_same_table_for_any_n():
     """Trials in 1, 2 or 3 spawned processes (chunks of 2, so each worker sees interleaved
     trials of both objects): the same records, in the same order, as the serial loop."""
-    cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=7, seed=5)
+    cfg = EvalConfig(objects=("cylinder", "cuboid"), trials=7, seed=5)
     pol = RandomPolicy()  # reseeded per trial: its actions are common random numbers too
     serial = ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False)
     assert len({t.attempts for t in serial.trials}) > 2  # the trials differ: the check can fail
@@ -512,7 +517,7 @@ def test_workers_give_the_same_table_for_any_n():
             pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=n, chunk=2
         )
         assert par.trials == serial.trials
-        assert ev.markdown_table([par]) == ev.markdown_table([serial])
+        assert markdown_table([par]) == markdown_table([serial])
     with pytest.raises(ValueError, match="workers"):
         ev.evaluate(pol, cfg, env_factory=ev.make_fake_env, progress=False, workers=0)
 
@@ -520,7 +525,7 @@ def test_workers_give_the_same_table_for_any_n():
 def test_a_policy_with_a_yaw_sweep_gives_the_same_trials_for_any_workers(tmp_path):
     """The sweep and the x, y bound restart at every trial: serial, again, and in 2 workers the
     same trials; the turns do change them (the same actor without the sweep)."""
-    cfg = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=2)
+    cfg = EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=2)
     for name, meta in (
         ("plain", {}),
         ("sweep", {"action_scale": SCALE.tolist(), "yaw_sweep_rad": math.radians(2.0)}),
@@ -571,7 +576,7 @@ def test_truth_column_is_optional_and_round_trips(tmp_path):
             info.pop("blocked_truth", None)
             return *out, info
 
-    cfg = ev.EvalConfig(objects=("cylinder",), trials=3, seed=1)
+    cfg = EvalConfig(objects=("cylinder",), trials=3, seed=1)
     fake = ev.evaluate(RandomPolicy(), cfg, env_factory=ev.make_fake_env, progress=False)
     assert fake.objects[0].confirmed == fake.objects[0].successes  # its truth is its decision
     res = ev.evaluate(
@@ -582,11 +587,11 @@ def test_truth_column_is_optional_and_round_trips(tmp_path):
     )
     assert all(t.inserted_truth is None for t in res.trials)
     assert res.objects[0].confirmed == -1
-    assert "confirms" not in ev.markdown_table([res])
+    assert "confirms" not in markdown_table([res])
     res.trials[0] = dataclasses.replace(res.trials[0], success=True, inserted_truth=False)
     res.trials[1:] = [dataclasses.replace(t, inserted_truth=t.success) for t in res.trials[1:]]
     res.write(tmp_path)
-    back = ev.load_result(tmp_path)
+    back = load_result(tmp_path)
     assert back.trials == res.trials
     assert back.objects[0].confirmed == sum(t.success for t in res.trials) - 1
 
@@ -594,7 +599,7 @@ def test_truth_column_is_optional_and_round_trips(tmp_path):
 def test_real_env_workers_give_the_serial_trials(tmp_path):
     """The simulator in two worker processes (one trial per chunk, so no worker reuses the
     serial loop's env history) gives the serial loop's trials exactly."""
-    cfg = ev.EvalConfig(
+    cfg = EvalConfig(
         objects=("cuboid", "cylinder"),
         trials=2,
         seed=0,
@@ -611,15 +616,15 @@ def test_real_env_workers_give_the_serial_trials(tmp_path):
 
 
 def test_make_env_truncates_at_the_protocols_max_attempts_and_refuses_its_own_kwargs():
-    from tactinsert.reward import RewardConfig
+    from tactinsert.envs.reward import RewardConfig
 
     for n in (4, 20):
-        env = ev.make_env("ft", ev.EvalConfig(objects=("cuboid",), max_attempts=n))
+        env = ev.make_env("ft", EvalConfig(objects=("cuboid",), max_attempts=n))
         try:
             assert env.unwrapped.config.reward.max_attempts == n  # the env's truncation
         finally:
             env.close()
-    given = ev.EvalConfig(
+    given = EvalConfig(
         objects=("cuboid",), max_attempts=7, env_kwargs={"reward": RewardConfig(success_bonus=2.0)}
     )
     env = ev.make_env("ft", given)
@@ -628,4 +633,4 @@ def test_make_env_truncates_at_the_protocols_max_attempts_and_refuses_its_own_kw
     finally:
         env.close()
     with pytest.raises(ValueError, match="set by the protocol"):
-        ev.EvalConfig(env_kwargs={"xy_range": 0.01})
+        EvalConfig(env_kwargs={"xy_range": 0.01})

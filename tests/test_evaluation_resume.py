@@ -12,12 +12,14 @@ from pathlib import Path
 
 import pytest
 
-import tactinsert.baselines as bl
-import tactinsert.evaluation as ev
-from tactinsert.baselines import RandomPolicy
+import tactinsert.agents.baselines as bl
+import tactinsert.evaluation.runner as ev
+from tactinsert.agents.baselines import RandomPolicy
 from tactinsert.cli import main
+from tactinsert.evaluation.protocol import EvalConfig
+from tactinsert.evaluation.results import TRIALS_JOURNAL, EvalResult
 
-CFG = ev.EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=3)
+CFG = EvalConfig(objects=("cylinder", "cuboid"), trials=6, seed=3)
 RESULT_FILES = ("trials.csv", "summary.csv", "table.md")
 
 
@@ -37,14 +39,14 @@ class CountingPolicy(RandomPolicy):
         super().reset(seed)
 
 
-def _run(out: Path, policy: object, cfg: ev.EvalConfig = CFG, **kw: object) -> ev.EvalResult:
+def _run(out: Path, policy: object, cfg: EvalConfig = CFG, **kw: object) -> EvalResult:
     res = ev.evaluate(
         policy,
         cfg,
         name="random",
         env_factory=ev.make_fake_env,
         progress=False,
-        journal=out / ev.TRIALS_JOURNAL,
+        journal=out / TRIALS_JOURNAL,
         **kw,
     )
     res.write(out)
@@ -66,7 +68,7 @@ def _assert_same_results(a: Path, b: Path) -> None:
 
 
 def _journal_lines(out: Path) -> list[str]:
-    return (out / ev.TRIALS_JOURNAL).read_text().splitlines()
+    return (out / TRIALS_JOURNAL).read_text().splitlines()
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +106,7 @@ def test_a_torn_last_line_is_dropped_and_its_trial_runs_again(
     tmp_path: Path, uninterrupted: Path
 ) -> None:
     _interrupted(tmp_path, 3)
-    with (tmp_path / ev.TRIALS_JOURNAL).open("ab") as f:  # killed in the middle of a write
+    with (tmp_path / TRIALS_JOURNAL).open("ab") as f:  # killed in the middle of a write
         f.write(b'{"policy": "random", "object": "cyl')
     pol = CountingPolicy()
     _run(tmp_path, pol)
@@ -128,13 +130,13 @@ def test_other_arguments_into_the_same_folder_are_refused_before_any_trial(
     tmp_path: Path,
 ) -> None:
     _interrupted(tmp_path, 4)
-    before = (tmp_path / ev.TRIALS_JOURNAL).read_bytes()
-    other = ev.EvalConfig(objects=CFG.objects, trials=7, seed=CFG.seed)
+    before = (tmp_path / TRIALS_JOURNAL).read_bytes()
+    other = EvalConfig(objects=CFG.objects, trials=7, seed=CFG.seed)
     pol = CountingPolicy()
     with pytest.raises(ValueError, match=r"other arguments \(protocol\.trials 6 there, 7 here\)"):
         _run(tmp_path, pol, other)
     assert pol.trials == 0
-    assert (tmp_path / ev.TRIALS_JOURNAL).read_bytes() == before
+    assert (tmp_path / TRIALS_JOURNAL).read_bytes() == before
 
 
 def test_a_journal_of_another_evaluation_can_be_replaced(
@@ -142,7 +144,7 @@ def test_a_journal_of_another_evaluation_can_be_replaced(
 ) -> None:
     """``replace_other`` (reproduce, in its own folder): the trials of another evaluation are
     stale; they are dropped and every trial of this one runs."""
-    other = ev.EvalConfig(objects=CFG.objects, trials=CFG.trials, seed=CFG.seed + 1)
+    other = EvalConfig(objects=CFG.objects, trials=CFG.trials, seed=CFG.seed + 1)
     with pytest.raises(KeyboardInterrupt):
         _run(tmp_path, CountingPolicy(stop_at=4), other)
     pol = CountingPolicy()

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 from tactinsert import _native
-from tactinsert.tracking import (
+from tactinsert.tactile.tracking import (
     MarkerTracker,
     TrackerConfig,
     TrackResult,
-    flow_to_observation,
     subsample_indices,
     track_acquisition,
 )
@@ -110,9 +109,6 @@ def test_acquisition_matches_single_tracking(tracker: MarkerTracker, lattice: np
     )
     # The mirrored sensor sees the x motion reversed.
     assert out[1].mean_shift[-1, 0] == pytest.approx(-1.5, abs=0.05)
-    obs = flow_to_observation(out, subsample_indices(6, 3))
-    assert obs.shape == (3, 4, 24, 32)
-    assert obs[-1, 0].mean() == pytest.approx(1.5, abs=0.05)
 
 
 @pytest.mark.parametrize("since_first", [True, False])

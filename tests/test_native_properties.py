@@ -478,9 +478,9 @@ def test_crash_prone_inputs_leave_the_process_alive() -> None:
 def test_python_wrappers_name_their_arguments() -> None:
     import pytest
 
-    from tactinsert.sensor_model import GelSlimSim, SensorConfig
-    from tactinsert.sensors import ReplaySensor, SimGelSlimPair
-    from tactinsert.tracking import MarkerTracker, track_acquisition
+    from tactinsert.tactile.sensor_model import GelSlimSim, SensorConfig
+    from tactinsert.tactile.sensors import ReplaySensor, SimGelSlimPair
+    from tactinsert.tactile.tracking import MarkerTracker, track_acquisition
 
     cases: list[tuple[Callable[[], Any], type[Exception], str]] = [
         (lambda: GelSlimSim(seed=-1), ValueError, "seed: expected an integer in"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tactinsert import objects
+from tactinsert.sim import objects
 
 
 def _area(poly: np.ndarray) -> float:

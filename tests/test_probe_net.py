@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tactinsert import probe, probe_net
 from tactinsert.agents import symmetry
+from tactinsert.analysis import probe, probe_net
 
 HOLE = symmetry.mask_of("hole")
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

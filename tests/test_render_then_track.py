@@ -8,10 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tactinsert.objects import ALL_OBJECTS
-from tactinsert.sensor_model import GelSlimSim, side_contact_pose
-
-tracking = pytest.importorskip("tactinsert.tracking", reason="tactinsert.tracking not available")
+from tactinsert.sim.objects import ALL_OBJECTS
+from tactinsert.tactile import tracking
+from tactinsert.tactile.sensor_model import GelSlimSim, side_contact_pose
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,8 @@ import pytest
 
 from tactinsert import paper
 from tactinsert.cli import main
-from tactinsert.reproduce import BOOTSTRAP, ReproduceConfig, reproduce
+from tactinsert.reproduction.pipeline import ReproduceConfig, reproduce
+from tactinsert.reproduction.report import BOOTSTRAP
 from test_evaluation import FakeLearnedPolicy, fake_factory
 
 GAINS = {"rl_star": 0.9, "sl": 0.3, "rl_no_curriculum": 0.6, "rl_rgb": 0.7, "rl_ft": 0.5}
@@ -60,7 +61,7 @@ class CountingLoader:
         self.loaded: list[str] = []
 
     def __call__(self, spec):
-        from tactinsert.evaluation import load_any
+        from tactinsert.evaluation.runner import load_any
 
         p = Path(spec)
         if not p.exists():
@@ -176,8 +177,8 @@ def test_a_gracefully_stopped_training_stops_the_reproduction_and_resumes(tmp_pa
 
 
 class FakeClock:
-    """``time`` for ``tactinsert.reproduce``: ``perf_counter`` reads ``now``, which only the
-    test moves, so that the wall times recorded are known exactly."""
+    """``time`` for ``tactinsert.reproduction.pipeline``: ``perf_counter`` reads ``now``, which only
+    the test moves, so that the wall times recorded are known exactly."""
 
     def __init__(self) -> None:
         self.now = 100.0
@@ -191,7 +192,7 @@ class FakeClock:
 
 @pytest.fixture()
 def clock(monkeypatch) -> FakeClock:
-    import tactinsert.reproduce as R
+    import tactinsert.reproduction.pipeline as R
 
     fake = FakeClock()
     monkeypatch.setattr(R, "time", fake)
@@ -233,7 +234,7 @@ def test_a_sigterm_during_a_training_still_records_its_wall_time(tmp_path, clock
 def test_a_running_step_records_its_wall_time_as_it_goes(tmp_path, clock):
     """A step's time reaches the state file while it runs (what a kill, which no ``finally``
     sees, leaves of it), and its total at the end is the step's whole duration, counted once."""
-    from tactinsert.reproduce import State
+    from tactinsert.reproduction.pipeline import State
 
     path = tmp_path / "reproduce.json"
 
@@ -269,11 +270,11 @@ def test_other_settings_in_the_same_folder_are_refused(tmp_path):
 
 
 def test_a_folder_of_other_physics_is_refused(tmp_path, monkeypatch):
-    """A reproduction made with the pyramidal friction cone (sessions 1-12) is not resumed on
+    """A reproduction made with the pyramidal friction cone is not resumed on
     the elliptic one: its trainings and evaluations would give a table of two simulators."""
     import dataclasses
 
-    from tactinsert import scenes
+    from tactinsert.sim import scenes
 
     pyramidal = dataclasses.replace(scenes.GraspPhysics(), cone="pyramidal")
     monkeypatch.setattr(scenes, "GraspPhysics", lambda: pyramidal)
@@ -345,8 +346,8 @@ def test_quick_preset_is_the_demo_job():
 
 
 def test_cli_evaluate_scripted_oracle(tmp_path, monkeypatch, capsys):
-    import tactinsert.baselines as bl
-    import tactinsert.evaluation as ev
+    import tactinsert.agents.baselines as bl
+    import tactinsert.evaluation.runner as ev
     from test_evaluation import SCALE
 
     monkeypatch.setattr(ev, "make_env", fake_factory(0.0))
@@ -389,7 +390,8 @@ def test_env_opts_parse_json_values_else_strings():
 
 
 def _result(policy: str, success: dict[str, list[bool]], attempts: int = 2):
-    from tactinsert.evaluation import EvalConfig, EvalResult, ObjectResult, TrialRecord
+    from tactinsert.evaluation.protocol import EvalConfig
+    from tactinsert.evaluation.results import EvalResult, ObjectResult, TrialRecord
 
     trials = [
         TrialRecord(policy, o, i, 0.001 * i, 0.0, 0.0, i, s, attempts if s else 15,
@@ -405,7 +407,7 @@ def _result(policy: str, success: dict[str, list[bool]], attempts: int = 2):
 
 
 def test_findings_follow_the_numbers():
-    from tactinsert.reproduce import findings
+    from tactinsert.reproduction.findings import findings
 
     n = 40
     allobj = paper.TABLE_OBJECTS
@@ -438,8 +440,9 @@ def test_findings_follow_the_numbers():
 
 
 def test_failure_table_splits_the_protocol_distribution_in_halves():
-    from tactinsert.evaluation import TrialRecord, sample_trials
-    from tactinsert.plots import failure_table
+    from tactinsert.evaluation.protocol import sample_trials
+    from tactinsert.evaluation.results import TrialRecord
+    from tactinsert.reproduction.plots import failure_table
 
     plan = sample_trials("cuboid", 2000, 0)
     r_cut = paper.EVAL_XY_RANGE * math.sqrt(2 / math.pi)
@@ -458,7 +461,7 @@ def test_failure_table_splits_the_protocol_distribution_in_halves():
 def test_overlapped_evaluation_gives_the_same_table(tmp_path):
     """overlap=True evaluates RL* in a background process while SL trains; the table is the
     serial one (picklable policy and env factory, as the real ones are)."""
-    from tactinsert.evaluation import make_fake_env
+    from tactinsert.evaluation.runner import make_fake_env
 
     def go(out: Path, overlap: bool):
         cfg = small_cfg(out, policies=("rl_star", "sl"), bootstrap=False, overlap=overlap)
@@ -487,7 +490,7 @@ def _gated_fake_env(signals: str, obs_mode: str, config):
     """``make_fake_env`` once the file ``release`` appears in ``signals``; it first leaves
     ``started`` there, and ``waited_out`` if the release never came (a picklable factory for
     the evaluation's worker process, with ``functools.partial``)."""
-    from tactinsert.evaluation import make_fake_env
+    from tactinsert.evaluation.runner import make_fake_env
 
     sig = Path(signals)
     (sig / "started").touch()
@@ -509,7 +512,7 @@ def test_an_interrupted_training_stops_the_background_evaluation(tmp_path):
     wait would have run out (``waited_out``) and the evaluation finished."""
     import functools
 
-    from tactinsert.evaluation import make_fake_env
+    from tactinsert.evaluation.runner import make_fake_env
 
     sig = tmp_path / "signals"
     sig.mkdir()

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tactinsert import reward as rwd
+from tactinsert.envs import reward as rwd
 
 CFG = rwd.RewardConfig()
 

@@ -10,9 +10,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from tactinsert import objects, scenes
-from tactinsert.attempt import apply_action, error_for_hand_pose, hand_pose_for_error
-from tactinsert.robot import Grasp, MujocoRobot
+from tactinsert.envs.attempt import apply_action, error_for_hand_pose, hand_pose_for_error
+from tactinsert.sim import objects, scenes
+from tactinsert.sim.robot import Grasp, MujocoRobot
 
 ENVS = scenes.ENVIRONMENTS
 OBJS = objects.ALL_OBJECTS

@@ -13,7 +13,7 @@ import pytest
 from tactinsert.agents import symmetry
 from tactinsert.agents.replay import Batch, ReplayBuffer
 from tactinsert.agents.symmetry import ELEMENTS, transform_obs, transform_vec
-from tactinsert.robot import GraspVariation
+from tactinsert.sim.robot import GraspVariation
 
 NO_NOISE = GraspVariation(force=(10.0, 10.0), height_offset=0.0, x_offset=0.0, tilt=0.0)
 
@@ -83,7 +83,7 @@ def test_masks_and_shape_checks() -> None:
 
 @pytest.fixture(scope="module")
 def flow_env():
-    from tactinsert.env import InsertionEnv
+    from tactinsert.envs.insertion import InsertionEnv
 
     # given starts that insert at once are reported (info["done_at_reset"]), not refused
     return InsertionEnv(
@@ -134,7 +134,7 @@ def test_a_mirrored_error_gives_the_mirrored_flow(flow_env, env_name, obj, err) 
 @pytest.mark.parametrize("obj", ["cylinder", "cuboid"])
 def test_a_mirrored_error_gives_the_mirrored_wrench(obj) -> None:
     """The F/T observation under the same elements (the wrist sensor in the hand frame)."""
-    from tactinsert.env import InsertionEnv
+    from tactinsert.envs.insertion import InsertionEnv
 
     env = InsertionEnv(env="hole", obs_mode="ft", grasp=NO_NOISE, decide_by="truth")
     err = (0.0035, -0.0025, math.radians(4.0))

@@ -168,8 +168,8 @@ def _synthetic_folder(
 
 
 def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch):
-    from tactinsert import tracking
-    from tactinsert.commands import track as track_cmd
+    from tactinsert.tactile import frames as frame_io
+    from tactinsert.tactile import tracking
 
     n, chunk = 23, 5
     frames, moves, p0 = _synthetic_folder(tmp_path / "long", n)
@@ -177,7 +177,7 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
     # tracked (streaming: at most the reference and one chunk ahead of the results).
     reads = {"n": 0}
     seen: list[tuple[int, int]] = []
-    read_image = track_cmd._read_image
+    read_image = frame_io.read_image
 
     def counting_read(path):
         reads["n"] += 1
@@ -189,7 +189,7 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
         seen.append((len(fr), reads["n"]))
         return track_chunk(self, fr)
 
-    monkeypatch.setattr(track_cmd, "_read_image", counting_read)
+    monkeypatch.setattr(frame_io, "read_image", counting_read)
     monkeypatch.setattr(tracking.TrackStream, "track", spy)
     out = tmp_path / "out"
     args = ["track", str(tmp_path / "long"), "--out", str(out), "--chunk", str(chunk)]
@@ -220,7 +220,7 @@ def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     from the end) gives the rows of one-shot tracking of its decoded frames."""
 
     from tactinsert.commands import track as track_cmd
-    from tactinsert.tracking import MarkerTracker
+    from tactinsert.tactile.tracking import MarkerTracker
 
     frames, _, _ = _synthetic_folder(tmp_path / "src", 6)
     video = tmp_path / "clip.avi"

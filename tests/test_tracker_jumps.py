@@ -1,18 +1,18 @@
 """The tracker against the simulator's true marker motion where a blocked cuboid's gel springs
 back by most of a marker spacing between two frames (hole env, 1.5 mm gap per side). With the
-elliptic friction cone (session 13), in seeds 300-419, 4 attempts step more than 18 px on a pad:
+elliptic friction cone, in seeds 300-419, 4 attempts step more than 18 px on a pad:
 seed 405 (24 and 20 px) and pad 1 of seed 397 (35 px; without the jump recovery off by 6 px)
 are followed; pad 0 of seed 397 (24 px) is recovered only in part (mean error 1.8 px, 5.4
 without the recovery), and pad 1 of seeds 390 (20 px) and 320 (38 px) lose the grid (10 and
-6 px): the xfails. (With the pyramidal cone of sessions 1-12: 7 of 120, 3 lost.)"""
+6 px): the xfails."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tactinsert.env import InsertionEnv
-from tactinsert.tracking import TrackerConfig
+from tactinsert.envs.insertion import InsertionEnv
+from tactinsert.tactile.tracking import TrackerConfig
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def env() -> InsertionEnv:
 def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None = None):
     """Per pad: (error (F, M) px of the tracked displacement against the true one, tracked
     (F, M), in view (F, M): the true marker lies fully inside the image, true step max px)."""
-    from tactinsert.tracking import MarkerTracker
+    from tactinsert.tactile.tracking import MarkerTracker
 
     env.reset(seed=seed)
     rd = env.last_attempt.reading

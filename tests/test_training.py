@@ -14,11 +14,13 @@ import pytest
 import torch
 
 from tactinsert.agents import SLPolicy, load_policy
+from tactinsert.envs.fake import FakeInsertionEnv
 from tactinsert.training import config as C
 from tactinsert.training import read_metrics, train
+from tactinsert.training.checkpoints import load_checkpoint
 from tactinsert.training.curriculum import Curriculum
-from tactinsert.training.fake_env import FakeInsertionEnv
-from tactinsert.training.trainer import METRIC_FIELDS, Trainer, load_checkpoint
+from tactinsert.training.metrics import METRIC_FIELDS
+from tactinsert.training.trainer import Trainer
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -130,7 +132,7 @@ def test_curriculum_stop_rule_budget_and_end() -> None:
 
 
 def test_stop_rule_constants_follow_from_the_reward() -> None:
-    from tactinsert.reward import RewardConfig
+    from tactinsert.envs.reward import RewardConfig
 
     r = RewardConfig()
     assert C.STOP_THRESHOLD == r.success_bonus - (C.TARGET_ATTEMPTS - 1) * r.penalty == 8.0
@@ -144,10 +146,10 @@ def test_stop_rule_constants_follow_from_the_reward() -> None:
 
 
 def _synthetic_episode(rng, p_success: float, attempts: tuple[int, int]) -> tuple[float, int]:
-    """Return and attempts of one episode built with tactinsert.reward: training errors, a
+    """Return and attempts of one episode built with tactinsert.envs.reward: training errors, a
     success with probability ``p_success`` at an attempt in ``attempts`` (the reset's attempt is
     the first) ending inside 2 mm / 3 deg, else wandering errors until truncation."""
-    from tactinsert import reward as rwd
+    from tactinsert.envs import reward as rwd
 
     cfg = rwd.RewardConfig()
     lim = np.array([0.006, 0.006, np.radians(10.0)])
@@ -350,7 +352,7 @@ def test_training_is_deaf_to_random_draws_elsewhere_in_the_process(tmp_path, mon
 
 
 def test_critic_env_gives_the_critic_the_environment_of_each_transition(tmp_path) -> None:
-    from tactinsert.scenes import ENVIRONMENTS
+    from tactinsert.sim.scenes import ENVIRONMENTS
 
     base = tiny("rl_star", budget=80)  # reaches the hole
     cfg = dataclasses.replace(base, network=dataclasses.replace(base.network, critic_env=True))
@@ -572,8 +574,8 @@ def test_calibration_gains_by_regression_and_by_the_critic(tmp_path) -> None:
 def test_calibration_decisions_on_synthetic_returns(tmp_path, monkeypatch) -> None:
     # Synthetic returns on the same episodes: the actor as trained 1.0, the whole proposal
     # (0.3, 0, 0.5) 0.5, its gains alone 1.2 (x), 0.8 (y), 1.5 (theta): theta's alone is kept.
-    import tactinsert.training.trainer as T
-    from tactinsert.training.trainer import Rollouts
+    import tactinsert.training.calibration as T
+    from tactinsert.training.calibration import Rollouts
 
     cfg = tiny("rl_no_curriculum", budget=30)
     run = train(cfg, tmp_path / "run", progress=False)

@@ -11,7 +11,7 @@ import torch
 
 from tactinsert.agents import load_policy
 from tactinsert.training import read_metrics, train
-from tactinsert.training.trainer import load_checkpoint
+from tactinsert.training.checkpoints import load_checkpoint
 from test_training import tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

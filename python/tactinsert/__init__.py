@@ -17,19 +17,17 @@ __all__ = ["__version__"]
 # The Gymnasium env, by a string entry point so that importing tactinsert stays cheap. Gymnasium
 # 1.x has no plugin loading: ``gym.make("tactinsert:tactinsert/Insertion-v0")`` imports this
 # package first; the bare id needs ``import tactinsert``. The TimeLimit counts steps and the
-# env's own truncation counts attempts, the reset's included (tactinsert.env): with the default
-# RewardConfig the env truncates after 14 steps, so this limit never cuts an episode first.
-try:
-    from gymnasium.envs.registration import register as _register
-    from gymnasium.envs.registration import registry as _registry
+# env's own truncation counts attempts, the reset's included (tactinsert.envs.insertion): with
+# the default RewardConfig the env truncates after 14 steps, so this limit never cuts an episode
+# first.
+from gymnasium.envs.registration import register as _register
+from gymnasium.envs.registration import registry as _registry
 
-    from tactinsert.reward import RewardConfig as _RewardConfig
+from tactinsert.envs.reward import RewardConfig as _RewardConfig
 
-    if "tactinsert/Insertion-v0" not in _registry:
-        _register(
-            id="tactinsert/Insertion-v0",
-            entry_point="tactinsert.env:InsertionEnv",
-            max_episode_steps=_RewardConfig().max_attempts,
-        )
-except ImportError:  # pragma: no cover - gymnasium is a dependency
-    pass
+if "tactinsert/Insertion-v0" not in _registry:
+    _register(
+        id="tactinsert/Insertion-v0",
+        entry_point="tactinsert.envs.insertion:InsertionEnv",
+        max_episode_steps=_RewardConfig().max_attempts,
+    )

@@ -18,7 +18,7 @@ def versions() -> list[tuple[str, str]]:
 # --- marker_track -------------------------------------------------------------------------
 # Marker detection, tracking, flow and slip detection (crate marker_track). Frames are uint8
 # (H, W, 3) RGB or (H, W) grayscale, C-contiguous, each side 16..8192 px. ``config`` is a dict
-# of TrackerConfig fields (tactinsert.tracking.TrackerConfig.to_native()).
+# of TrackerConfig fields (tactinsert.tactile.tracking.TrackerConfig.to_native()).
 
 from typing import Any as _Any  # noqa: E402, I001
 
@@ -122,8 +122,8 @@ def synth_lattice(width: int = 640, height: int = 480, spacing: float = 32.0) ->
 # --- end marker_track ---------------------------------------------------------------------
 
 # --- contact_sim --------------------------------------------------------------------------
-# The GelSlim sensor model (crate contact_sim); the Python API is tactinsert.sensor_model and
-# tactinsert.objects. Lengths in metres; poses [x, y, z, qw, qx, qy, qz] of the object in the
+# The GelSlim sensor model (crate contact_sim); the Python API is tactinsert.tactile.sensor_model
+# and tactinsert.sim.objects. Lengths in metres; poses [x, y, z, qw, qx, qy, qz] of the object in the
 # pad frame, float64, C-contiguous; outputs are preallocated C-contiguous arrays.
 
 def object_catalogue() -> list[dict[str, _Any]]:

@@ -102,16 +102,20 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Atomically write ``text`` (UTF-8, line endings as given) to ``path``."""
     with atomic_open(path, "w") as f:
         f.write(text)
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Atomically write ``data`` to ``path``."""
     with atomic_open(path, "wb") as f:
         f.write(data)
 
 
 def write_json(path: str | os.PathLike[str], obj: Any) -> None:
+    """Atomically write ``obj`` to ``path`` as indented JSON with sorted keys; numpy arrays and
+    scalars become lists and numbers, paths strings."""
     write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
 
 
@@ -142,6 +146,7 @@ class AppendLog:
             self.lines = data[:end].decode("utf-8").splitlines()
 
     def append(self, lines: Sequence[str]) -> None:
+        """Add ``lines`` (without their newlines) to the end of the file, durably, in one write."""
         if not lines:
             return
         data = "".join(line + "\n" for line in lines).encode("utf-8")
@@ -157,6 +162,7 @@ class AppendLog:
                 raise _write_error(exc, self.path) from exc
 
     def close(self) -> None:
+        """Close the file if an append opened it; a later append opens it again."""
         if self._file is not None:
             self._file.close()
             self._file = None

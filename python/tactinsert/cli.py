@@ -42,6 +42,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``tactinsert`` parser with every subcommand of ``COMMAND_MODULES`` registered."""
     parser = argparse.ArgumentParser(
         prog="tactinsert",
         description="Tactile RL for peg insertion: simulate, track, train, evaluate.",

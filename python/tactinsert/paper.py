@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from tactinsert.sim.objects import NOVEL_OBJECTS, TRAINING_OBJECTS
+
 # --- evaluation protocol (Sec. V: 250 trials per object, x, y in [-5, 5] mm, theta in
 # [-10, 10] deg, uniform; Sec. IV-C: at most 15 attempts, hole environment) -----------------
 EVAL_ENV: str = "hole"
@@ -28,9 +30,7 @@ PAPER_RL_STAR_ATTEMPTS: int = 3000  # "3000 data in total"
 PAPER_RL_STAR_EPISODES: int = 500  # 25 + 150 + 300 episodes over the stages, about 500
 
 # --- Table I: columns (objects) and rows (policies) ----------------------------------------
-# Column order of the paper's table. The same names as tactinsert.objects (the tests check).
-TRAINING_OBJECTS: tuple[str, ...] = ("cylinder", "hexagon", "ellipse", "cuboid")
-NOVEL_OBJECTS: tuple[str, ...] = ("big_bottle", "small_bottle", "charger", "paper_box")
+# Column order of the paper's table: the catalogue's training objects, then the novel ones.
 TABLE_OBJECTS: tuple[str, ...] = TRAINING_OBJECTS + NOVEL_OBJECTS
 
 OBJECT_LABELS: MappingProxyType[str, str] = MappingProxyType(

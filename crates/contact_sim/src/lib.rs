@@ -10,7 +10,7 @@ pub mod objects;
 pub mod render;
 pub mod shear;
 
-pub use config::{ConfigError, MarkerStyle, SensorConfig};
+pub use config::{ConfigError, FieldKind, FieldValue, MarkerStyle, SensorConfig};
 pub use geometry::{ObjectModel, PadGrid, Pose};
 pub use objects::{catalogue, get_object, ObjectSpec, Texture, NOVEL_OBJECTS, TRAINING_OBJECTS};
 pub use render::{FrameOut, FrameStats, Renderer, Scratch};

@@ -1,6 +1,7 @@
 //! Dense flow on a regular grid and per-frame summaries of a displacement field.
 
 use crate::knn::PointGrid;
+use crate::rigid::kabsch_sums;
 
 /// Inverse-distance interpolation weights from reference markers to the cells of a regular
 /// grid over the image: for each cell, `k` (marker index, weight) pairs.
@@ -217,14 +218,12 @@ pub struct Summary {
 
 /// Summary of the displacement of markers from `reference` to `current` (tracked only).
 pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool]) -> Summary {
-    let (mut n, mut sp, mut sq, mut mag) = (0f64, [0f64; 2], [0f64; 2], 0f64);
+    let Some(k) = kabsch_sums(reference, current, tracked) else {
+        return Summary::default();
+    };
+    let mut mag = 0f64;
     for i in 0..reference.len() {
         if tracked[i] {
-            n += 1.0;
-            for a in 0..2 {
-                sp[a] += reference[i][a] as f64;
-                sq[a] += current[i][a] as f64;
-            }
             let d = [
                 (current[i][0] - reference[i][0]) as f64,
                 (current[i][1] - reference[i][1]) as f64,
@@ -232,11 +231,7 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
             mag += (d[0] * d[0] + d[1] * d[1]).sqrt();
         }
     }
-    if n == 0.0 {
-        return Summary::default();
-    }
-    let cp = [sp[0] / n, sp[1] / n];
-    let cq = [sq[0] / n, sq[1] / n];
+    let (n, cp, cq) = (k.n, k.cp, k.cq);
     let mut s = Summary {
         mean_shift: [(cq[0] - cp[0]) as f32, (cq[1] - cp[1]) as f32],
         mean_magnitude: (mag / n) as f32,
@@ -246,7 +241,6 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
     if n < 3.0 {
         return s;
     }
-    let (mut dot, mut cross) = (0f64, 0f64);
     let (mut pxx, mut pxy, mut pyy) = (0f64, 0f64, 0f64);
     let (mut dxpx, mut dxpy, mut dypx, mut dypy) = (0f64, 0f64, 0f64, 0f64);
     for i in 0..reference.len() {
@@ -258,8 +252,6 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
             reference[i][1] as f64 - cp[1],
         ];
         let q = [current[i][0] as f64 - cq[0], current[i][1] as f64 - cq[1]];
-        dot += p[0] * q[0] + p[1] * q[1];
-        cross += p[0] * q[1] - p[1] * q[0];
         let d = [q[0] - p[0], q[1] - p[1]];
         pxx += p[0] * p[0];
         pxy += p[0] * p[1];
@@ -269,7 +261,7 @@ pub fn summarize(reference: &[[f32; 2]], current: &[[f32; 2]], tracked: &[bool])
         dypx += d[1] * p[0];
         dypy += d[1] * p[1];
     }
-    s.rotation_deg = cross.atan2(dot).to_degrees() as f32;
+    s.rotation_deg = k.angle().to_degrees() as f32;
     let det = pxx * pyy - pxy * pxy;
     if det.abs() > 1e-9 * (pxx * pyy).max(1e-12) {
         // A = [[dxpx, dxpy], [dypx, dypy]] * inv([[pxx, pxy], [pxy, pyy]])

@@ -16,6 +16,7 @@
 //!    (mean shift, rotation from a 2D Kabsch fit, divergence from an affine fit).
 //! 5. [`slip`] decides contact and slip after Dong et al. (2019): rigid fit of the moving
 //!    markers, count of markers deviating from it.
+//!    The rotation of 4 and the rigid fit of 5 are one 2D Kabsch fit ([`rigid`]).
 //! 6. [`batch::track_acquisition`] runs a whole acquisition (frames x sensors) in parallel.
 //!
 //! [`synth`] renders synthetic frames with known marker positions for tests and benches.
@@ -28,6 +29,7 @@ pub mod flow;
 pub mod frame;
 pub mod grid;
 pub mod knn;
+pub mod rigid;
 pub mod slip;
 pub mod synth;
 pub mod track;

@@ -5,6 +5,7 @@
 
 use crate::config::TrackerConfig;
 use crate::knn::median;
+pub use crate::rigid::{fit_rigid, Rigid};
 
 /// The decision for one frame and its evidence.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,73 +23,6 @@ pub struct SlipDecision {
     /// The rigid fit: rotation (rad) and translation (px) about the reference centroid of the
     /// inliers.
     pub fit: Rigid,
-}
-
-/// A 2D rigid motion `q = R(theta) (p - centre) + centre + t`.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Rigid {
-    pub theta: f32,
-    pub t: [f32; 2],
-    pub centre: [f32; 2],
-}
-
-impl Rigid {
-    pub fn apply(&self, p: [f32; 2]) -> [f32; 2] {
-        self.transform()(p)
-    }
-
-    /// The motion as a function, with its sine and cosine computed once.
-    pub fn transform(&self) -> impl Fn([f32; 2]) -> [f32; 2] {
-        let (s, c) = self.theta.sin_cos();
-        let (ce, t) = (self.centre, self.t);
-        move |p| {
-            let d = [p[0] - ce[0], p[1] - ce[1]];
-            [
-                c * d[0] - s * d[1] + ce[0] + t[0],
-                s * d[0] + c * d[1] + ce[1] + t[1],
-            ]
-        }
-    }
-}
-
-/// Least-squares rigid fit of `reference -> current` over the markers in `mask`.
-pub fn fit_rigid(reference: &[[f32; 2]], current: &[[f32; 2]], mask: &[bool]) -> Rigid {
-    let (mut n, mut sp, mut sq) = (0f64, [0f64; 2], [0f64; 2]);
-    for i in 0..reference.len() {
-        if mask[i] {
-            n += 1.0;
-            for a in 0..2 {
-                sp[a] += reference[i][a] as f64;
-                sq[a] += current[i][a] as f64;
-            }
-        }
-    }
-    if n == 0.0 {
-        return Rigid::default();
-    }
-    let cp = [sp[0] / n, sp[1] / n];
-    let cq = [sq[0] / n, sq[1] / n];
-    let (mut dot, mut cross) = (0f64, 0f64);
-    for i in 0..reference.len() {
-        if mask[i] {
-            let p = [
-                reference[i][0] as f64 - cp[0],
-                reference[i][1] as f64 - cp[1],
-            ];
-            let q = [current[i][0] as f64 - cq[0], current[i][1] as f64 - cq[1]];
-            dot += p[0] * q[0] + p[1] * q[1];
-            cross += p[0] * q[1] - p[1] * q[0];
-        }
-    }
-    Rigid {
-        theta: if n >= 2.0 {
-            cross.atan2(dot) as f32
-        } else {
-            0.0
-        },
-        t: [(cq[0] - cp[0]) as f32, (cq[1] - cp[1]) as f32],
-        centre: [cp[0] as f32, cp[1] as f32],
-    }
 }
 
 /// Contact and slip of one frame from the reference and current marker positions.

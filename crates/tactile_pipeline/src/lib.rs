@@ -106,6 +106,27 @@ fn add_row(acc: &mut [u32], row: &[u8]) {
     plain(acc, row)
 }
 
+/// Checks the indices of the frames to copy out ([`Outputs::keep`]): increasing, each in
+/// `[0, n_frames)`. Takes any integer type, so that callers with signed indices check them
+/// before converting them to `usize`.
+pub fn check_keep<T>(keep: &[T], n_frames: usize) -> Result<(), PipelineError>
+where
+    T: Copy + fmt::Display + TryInto<usize>,
+{
+    let mut prev = None;
+    for (i, &k) in keep.iter().enumerate() {
+        match k.try_into() {
+            Ok(v) if v < n_frames && prev.is_none_or(|p| p < v) => prev = Some(v),
+            _ => {
+                return Err(PipelineError::Shape(format!(
+                    "keep: expected increasing frame indices in [0, {n_frames}), got {k} at position {i}"
+                )))
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Renders `F x P` frames of `object` at `poses` (frame-major, `F * P` of them; each pad's
 /// gel stuck since `grasps[p]`) with the noise of frame keys `key_base + k * P + p`, as
 /// `Renderer::render_batch` does, and tracks pad `p`'s frames with `trackers[p]` from its
@@ -160,12 +181,7 @@ pub fn render_and_track(
             out.stats.len()
         ));
     }
-    if out.keep.windows(2).any(|w| w[0] >= w[1]) || out.keep.iter().any(|&k| k >= n_frames) {
-        return shape(format!(
-            "keep: expected increasing frame indices below {n_frames}, got {:?}",
-            out.keep
-        ));
-    }
+    check_keep(out.keep, n_frames)?;
     let n_kept = out.keep.len() * n_pads;
     if !out.rgb.is_empty() && out.rgb.len() != n_kept * flen {
         return shape(format!(
@@ -310,4 +326,34 @@ struct PadOut<'a> {
 /// This crate's version.
 pub fn version() -> &'static str {
     env!("CARGO_PKG_VERSION")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_keep;
+
+    /// The first index that is out of range, negative or not above the one before it is named
+    /// with its position; increasing indices in range pass.
+    #[test]
+    fn check_keep_names_the_first_bad_index() {
+        assert!(check_keep::<i64>(&[], 0).is_ok());
+        assert!(check_keep(&[0i64, 2, 4], 5).is_ok());
+        assert!(check_keep(&[0usize, 1, 2, 3, 4], 5).is_ok());
+        let cases: [(&[i64], usize); 6] = [
+            (&[0, 0], 1),
+            (&[1, -1], 1),
+            (&[5, -1], 0),
+            (&[2, 1], 1),
+            (&[-3], 0),
+            (&[0, 3, 5], 2),
+        ];
+        for (keep, pos) in cases {
+            let e = check_keep(keep, 5).unwrap_err().to_string();
+            let want = format!(
+                "keep: expected increasing frame indices in [0, 5), got {} at position {pos}",
+                keep[pos]
+            );
+            assert_eq!(e, want, "{keep:?}");
+        }
+    }
 }

@@ -8,7 +8,9 @@ use pyo3::types::PyDict;
 
 use contact_sim::geometry::pose_from_array;
 use contact_sim::objects;
-use contact_sim::{FrameOut, FrameStats, MarkerStyle, Renderer, SensorConfig};
+use contact_sim::{
+    FieldKind, FieldValue, FrameOut, FrameStats, MarkerStyle, Renderer, SensorConfig,
+};
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 
@@ -137,6 +139,38 @@ fn get3(key: &str, v: &Bound<'_, PyAny>) -> PyResult<[f64; 3]> {
     Ok(out)
 }
 
+/// The value of a config field of kind `kind` from the Python value `v` of `config[key]`.
+fn get_value(key: &str, kind: FieldKind, v: &Bound<'_, PyAny>) -> PyResult<FieldValue> {
+    let arg = format!("config[{key:?}]");
+    Ok(match kind {
+        FieldKind::Count => FieldValue::Count(get_usize(key, v)?),
+        FieldKind::Number => FieldValue::Number(get_f64(key, v)?),
+        FieldKind::Triple => FieldValue::Triple(get3(key, v)?),
+        FieldKind::Triples => {
+            let Ok(rows) = v.extract::<validate::Arg<Vec<Bound<'_, PyAny>>>>();
+            let rows = rows.get(&arg, "3 RGB triples")?;
+            if rows.len() != 3 {
+                return Err(PyValueError::new_err(format!(
+                    "{arg}: expected 3 RGB triples"
+                )));
+            }
+            let mut t = [[0.0; 3]; 3];
+            for (o, r) in t.iter_mut().zip(&rows) {
+                *o = get3(key, r)?;
+            }
+            FieldValue::Triples(t)
+        }
+        FieldKind::Style => {
+            let Ok(s) = v.extract::<validate::Arg<String>>();
+            let s = s.get(&arg, "'double' or 'single'")?;
+            let style = MarkerStyle::from_name(&s).ok_or_else(|| {
+                PyValueError::new_err(format!("{arg}: expected 'double' or 'single', got {s:?}"))
+            })?;
+            FieldValue::Style(style)
+        }
+    })
+}
+
 /// Builds the Rust config from a dict of overrides (unknown keys are an error).
 fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
     let mut c = SensorConfig::default();
@@ -147,70 +181,13 @@ fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
                 validate::describe(&k)
             ))
         })?;
-        match key.as_str() {
-            "image_width" => c.image_width = get_usize(&key, &v)?,
-            "image_height" => c.image_height = get_usize(&key, &v)?,
-            "pad_width" => c.pad_width = get_f64(&key, &v)?,
-            "pad_height" => c.pad_height = get_f64(&key, &v)?,
-            "gel_thickness" => c.gel_thickness = get_f64(&key, &v)?,
-            "pad_curvature_radius" => c.pad_curvature_radius = get_f64(&key, &v)?,
-            "grid_step" => c.grid_step = get_usize(&key, &v)?,
-            "shear_step" => c.shear_step = get_usize(&key, &v)?,
-            "marker_pitch" => c.marker_pitch = get_f64(&key, &v)?,
-            "marker_style" => {
-                let Ok(s) = v.extract::<validate::Arg<String>>();
-                let s = s.get("config[\"marker_style\"]", "'double' or 'single'")?;
-                c.marker_style = match s.as_str() {
-                    "double" => MarkerStyle::Double,
-                    "single" => MarkerStyle::Single,
-                    _ => {
-                        return Err(PyValueError::new_err(format!(
-                            "config[\"marker_style\"]: expected 'double' or 'single', got {s:?}"
-                        )))
-                    }
-                }
-            }
-            "marker_dot_radius" => c.marker_dot_radius = get_f64(&key, &v)?,
-            "marker_dot_spacing" => c.marker_dot_spacing = get_f64(&key, &v)?,
-            "marker_edge" => c.marker_edge = get_f64(&key, &v)?,
-            "marker_darkness" => c.marker_darkness = get_f64(&key, &v)?,
-            "light_colors" => {
-                let Ok(rows) = v.extract::<validate::Arg<Vec<Bound<'_, PyAny>>>>();
-                let rows = rows.get("config[\"light_colors\"]", "3 RGB triples")?;
-                if rows.len() != 3 {
-                    return Err(PyValueError::new_err(
-                        "config[\"light_colors\"]: expected 3 RGB triples",
-                    ));
-                }
-                for (l, r) in rows.iter().enumerate() {
-                    c.light_colors[l] = get3(&key, r)?;
-                }
-            }
-            "light_gains" => c.light_gains = get3(&key, &v)?,
-            "light_azimuth_deg" => c.light_azimuth_deg = get3(&key, &v)?,
-            "light_elevation_deg" => c.light_elevation_deg = get_f64(&key, &v)?,
-            "light_spread" => c.light_spread = get_f64(&key, &v)?,
-            "light_distance" => c.light_distance = get_f64(&key, &v)?,
-            "ambient" => c.ambient = get3(&key, &v)?,
-            "vignette" => c.vignette = get_f64(&key, &v)?,
-            "noise_std" => c.noise_std = get_f64(&key, &v)?,
-            "gel_blur" => c.gel_blur = get_f64(&key, &v)?,
-            "shading_gain" => c.shading_gain = get_f64(&key, &v)?,
-            "shading_limit" => c.shading_limit = get_f64(&key, &v)?,
-            "texture_gain" => c.texture_gain = get_f64(&key, &v)?,
-            "friction" => c.friction = get_f64(&key, &v)?,
-            "gel_modulus" => c.gel_modulus = get_f64(&key, &v)?,
-            "stiffness_ratio" => c.stiffness_ratio = get_f64(&key, &v)?,
-            "shear_decay" => c.shear_decay = get_f64(&key, &v)?,
-            "dilation_sigma" => c.dilation_sigma = get_f64(&key, &v)?,
-            "dilation_gain" => c.dilation_gain = get_f64(&key, &v)?,
-            "slip_area_fraction" => c.slip_area_fraction = get_f64(&key, &v)?,
-            _ => {
-                return Err(PyValueError::new_err(format!(
-                    "config: unknown key {key:?}"
-                )))
-            }
-        }
+        let Some(kind) = SensorConfig::field_kind(&key) else {
+            return Err(PyValueError::new_err(format!(
+                "config: unknown key {key:?}"
+            )));
+        };
+        c.set(&key, get_value(&key, kind, &v)?)
+            .map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
     }
     c.validate()
         .map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
@@ -220,48 +197,16 @@ fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<SensorConfig> {
 /// The Rust defaults of every sensor parameter, as a dict (the Python dataclass mirrors it).
 #[pyfunction]
 fn default_sensor_config<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-    let c = SensorConfig::default();
     let d = PyDict::new(py);
-    d.set_item("image_width", c.image_width)?;
-    d.set_item("image_height", c.image_height)?;
-    d.set_item("pad_width", c.pad_width)?;
-    d.set_item("pad_height", c.pad_height)?;
-    d.set_item("gel_thickness", c.gel_thickness)?;
-    d.set_item("pad_curvature_radius", c.pad_curvature_radius)?;
-    d.set_item("grid_step", c.grid_step)?;
-    d.set_item("shear_step", c.shear_step)?;
-    d.set_item("marker_pitch", c.marker_pitch)?;
-    d.set_item(
-        "marker_style",
-        match c.marker_style {
-            MarkerStyle::Double => "double",
-            MarkerStyle::Single => "single",
-        },
-    )?;
-    d.set_item("marker_dot_radius", c.marker_dot_radius)?;
-    d.set_item("marker_dot_spacing", c.marker_dot_spacing)?;
-    d.set_item("marker_edge", c.marker_edge)?;
-    d.set_item("marker_darkness", c.marker_darkness)?;
-    d.set_item("light_colors", c.light_colors.map(|r| r.to_vec()).to_vec())?;
-    d.set_item("light_gains", c.light_gains.to_vec())?;
-    d.set_item("light_azimuth_deg", c.light_azimuth_deg.to_vec())?;
-    d.set_item("light_elevation_deg", c.light_elevation_deg)?;
-    d.set_item("light_spread", c.light_spread)?;
-    d.set_item("light_distance", c.light_distance)?;
-    d.set_item("ambient", c.ambient.to_vec())?;
-    d.set_item("vignette", c.vignette)?;
-    d.set_item("noise_std", c.noise_std)?;
-    d.set_item("gel_blur", c.gel_blur)?;
-    d.set_item("shading_gain", c.shading_gain)?;
-    d.set_item("shading_limit", c.shading_limit)?;
-    d.set_item("texture_gain", c.texture_gain)?;
-    d.set_item("friction", c.friction)?;
-    d.set_item("gel_modulus", c.gel_modulus)?;
-    d.set_item("stiffness_ratio", c.stiffness_ratio)?;
-    d.set_item("shear_decay", c.shear_decay)?;
-    d.set_item("dilation_sigma", c.dilation_sigma)?;
-    d.set_item("dilation_gain", c.dilation_gain)?;
-    d.set_item("slip_area_fraction", c.slip_area_fraction)?;
+    for (name, v) in SensorConfig::default().fields() {
+        match v {
+            FieldValue::Count(x) => d.set_item(name, x)?,
+            FieldValue::Number(x) => d.set_item(name, x)?,
+            FieldValue::Triple(x) => d.set_item(name, x.to_vec())?,
+            FieldValue::Triples(x) => d.set_item(name, x.map(|r| r.to_vec()).to_vec())?,
+            FieldValue::Style(s) => d.set_item(name, s.name())?,
+        }
+    }
     Ok(d)
 }
 

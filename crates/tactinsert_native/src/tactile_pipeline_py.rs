@@ -69,16 +69,8 @@ fn render_and_track<'py>(
         .try_readonly()
         .map_err(|e| validate::borrow_error("keep", e))?;
     let keep_raw: Vec<i64> = keep_r.as_array().iter().copied().collect();
-    let bad = keep_raw
-        .iter()
-        .enumerate()
-        .position(|(i, &k)| k < 0 || k as u64 >= f as u64 || (i > 0 && keep_raw[i - 1] >= k));
-    if let Some(i) = bad {
-        return Err(PyValueError::new_err(format!(
-            "keep: expected increasing frame indices in [0, {f}), got {} at position {i}",
-            keep_raw[i]
-        )));
-    }
+    tactile_pipeline::check_keep(&keep_raw, f).map_err(validate::value_error)?;
+    // Checked just above: every index lies in [0, f).
     let keep_v: Vec<usize> = keep_raw.iter().map(|&k| k as usize).collect();
     let (cfg, m) = (r.config(), r.n_markers());
     let (h, w) = (cfg.image_height, cfg.image_width);

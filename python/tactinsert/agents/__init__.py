@@ -44,7 +44,8 @@ POLICY_FORMAT = "tactinsert-policy-v1"
 class Policy(Protocol):
     """What the evaluation needs of an agent: a deterministic action for one observation."""
 
-    def act(self, obs: np.ndarray) -> np.ndarray: ...
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action in [-1, 1]^3 (x, y, yaw) for one observation."""
 
 
 class ActorPolicy:
@@ -65,16 +66,19 @@ class ActorPolicy:
         self.bound = XYBound.from_meta(self.meta)
 
     def reset(self, seed: int | None = None) -> None:
+        """A new episode: the yaw sweep and the travel bound start again (``seed`` unused)."""
         self.sweep.reset(seed)
         self.bound.reset(seed)
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """The actor's actions (float32, one row per observation) for a batch of observations."""
         dev = next(self.actor.parameters()).device
         x = torch.as_tensor(np.asarray(obs), device=dev).float()
         return self.actor(x).cpu().numpy().astype(np.float32)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action for one observation: the actor's, then the sweep's turn and the bound."""
         return self.bound.apply(self.sweep.apply(self.act_batch(np.asarray(obs)[None])[0]))
 
 

@@ -41,6 +41,7 @@ class GainSearch:
     curves: list[list[float]]  # per output, mean Q1 along the grid at the others' final gains
 
     def to_dict(self) -> dict:
+        """The search as a JSON-ready dict of its fields."""
         return {
             "gains": self.gains,
             "q_before": self.q_before,

@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -37,8 +38,6 @@ class GymTD3Config:
 
 def evaluate(agent: TD3, env_id: str, episodes: int, seed: int, high: np.ndarray) -> float:
     """Mean return of the deterministic policy over ``episodes`` fresh episodes."""
-    import gymnasium as gym
-
     env = gym.make(env_id)
     returns = []
     for i in range(episodes):
@@ -55,8 +54,6 @@ def evaluate(agent: TD3, env_id: str, episodes: int, seed: int, high: np.ndarray
 
 def train_gym(cfg: GymTD3Config) -> dict:
     """Train TD3 for ``cfg.steps`` env steps; returns losses, evaluations and the final mean return."""
-    import gymnasium as gym
-
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     env = gym.make(cfg.env_id)

@@ -39,10 +39,13 @@ class ActorSpec:
     input_scale: float = 1.0
 
     def to_dict(self) -> dict:
+        """The spec as a plain dict (tuples stay tuples), the form saved in a policy file."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> ActorSpec:
+        """The spec ``to_dict`` wrote, with its lists (as JSON or a policy file hold them) made
+        tuples again."""
         d = dict(d)
         for k in ("obs_shape", "conv_channels", "conv_kernels", "conv_strides", "mlp_hidden"):
             if k in d:
@@ -117,6 +120,7 @@ class FrameCNN(nn.Module):
         self.fc = nn.Sequential(nn.Linear(n, spec.features), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The features (N, ``features``) of a batch of frames (N, C, H, W)."""
         # channels_last lets oneDNN use its blocked NHWC kernels: about 25 % less CPU time for
         # the forward and backward of the paper's CNN on 768 frames (docs/benchmarks.md,
         # Training). Same function; float rounding differs at the 1e-7 level.
@@ -139,6 +143,7 @@ class TactileActor(_Normalized):
         self.head = mlp([spec.lstm_hidden, *spec.mlp_hidden, spec.action_dim])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actions (B, 3) in [-1, 1] for a batch of frame stacks (B, T, C, H, W)."""
         b, t = obs.shape[:2]
         x = self._normalize(obs)
         f = self.cnn(x.reshape(b * t, *x.shape[2:])).reshape(b, t, -1)
@@ -161,6 +166,7 @@ class FTActor(_Normalized):
         self.head = mlp([spec.lstm_hidden, *spec.mlp_hidden, spec.action_dim])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actions (B, 3) in [-1, 1] for a batch of F/T streams (B, T, 5)."""
         out, _ = self.lstm(self._normalize(obs))
         return torch.tanh(self.head(out[:, -1]))
 
@@ -180,6 +186,7 @@ class MLPActor(_Normalized):
         self.net = mlp([n, *spec.mlp_hidden, spec.action_dim])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actions in [-1, 1] for a batch of observations (B, ...), flattened to (B, D)."""
         return torch.tanh(self.net(self._normalize(obs.flatten(1))))
 
 
@@ -202,12 +209,10 @@ class TwinCritic(nn.Module):
     def forward(
         self, state: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both Q-values, each (B,), of the states (B, state_dim) and actions (B, action_dim)."""
         x = torch.cat([state, action], dim=-1)
         return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
 
     def q1_only(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The first Q-value (B,) alone, the one the actor's loss and the gain search use."""
         return self.q1(torch.cat([state, action], dim=-1)).squeeze(-1)
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())

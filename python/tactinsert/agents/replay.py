@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 STORAGE_DTYPES: dict[str, np.dtype] = {
     "flow": np.dtype(np.float16),
@@ -131,10 +132,12 @@ class ReplayBuffer:
 
     # -- reading -------------------------------------------------------------------------------
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """``batch_size`` transitions drawn uniformly, with replacement, with ``rng``."""
         rows = rng.integers(0, self.size, size=batch_size)
         return self.gather(rows)
 
     def gather(self, rows: np.ndarray) -> Batch:
+        """The transitions at ``rows`` (indices below ``size``) as one batch of copies."""
         o, n = self.obs_idx[rows], self.next_idx[rows]
         return Batch(
             obs=self.obs[o],
@@ -177,8 +180,6 @@ class ReplayBuffer:
     def state_dict(self) -> dict:
         """The filled part of the buffer for a checkpoint (arrays as torch tensors, which
         ``torch.save`` writes without pickling copies)."""
-        import torch
-
         used = self.slots_used()
 
         def t(a: np.ndarray) -> torch.Tensor:
@@ -204,6 +205,8 @@ class ReplayBuffer:
         }
 
     def load_state_dict(self, d: dict) -> None:
+        """Refill the buffer from ``state_dict``'s output; ValueError if it does not fit (another
+        observation shape, or more transitions than this capacity holds)."""
         wrapped = int(d["size"]) == int(d["capacity"])
         # A buffer that never wrapped loads into any larger one (a resumed run with more budget).
         fits = int(d["capacity"]) == self.capacity or (

@@ -33,6 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from tactinsert.envs.config import ACTION_SCALE
+from tactinsert.sim.transforms import rot2
+
 YAW = 2  # the action's yaw component (dx, dy, dtheta)
 PATTERN = (0, 1, -1, 2, -2)  # yaw offsets from the episode's start, in steps, visited in turn
 
@@ -97,12 +100,6 @@ class YawSweep:
 
 
 XY = slice(0, 2)  # the action's translation components (dx, dy)
-ENV_ACTION_SCALE = (0.006, 0.006, math.radians(10.0))  # tactinsert.env.ACTION_SCALE (m, m, rad)
-
-
-def _rot2(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s], [s, c]])
 
 
 def bound_radius(xy_range: float, theta_range: float) -> float:
@@ -145,7 +142,7 @@ class XYBound:
     new episode. Actions are clipped to [-1, 1] before they are followed, as the env does.
     """
 
-    def __init__(self, radius: float = 0.0, action_scale: Any = ENV_ACTION_SCALE) -> None:
+    def __init__(self, radius: float = 0.0, action_scale: Any = ACTION_SCALE) -> None:
         radius = float(radius)
         scale = np.asarray(action_scale, np.float64).reshape(-1)
         if scale.shape != (3,) or not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
@@ -173,7 +170,7 @@ class XYBound:
         a = np.clip(np.array(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
         scale = self.action_scale
         if self.radius > 0.0:
-            to_start = _rot2(self.yaw)
+            to_start = rot2(self.yaw)
             new = self.xy + to_start @ (a[XY] * scale[XY])
             past = np.abs(new) > self.radius
             if past.any():
@@ -189,6 +186,6 @@ class XYBound:
                 self.mirrored += 1
         out = a.astype(np.float32)
         followed = out.astype(np.float64)  # the move the env will make, to its float32
-        self.xy = self.xy + _rot2(self.yaw) @ (followed[XY] * scale[XY])
+        self.xy = self.xy + rot2(self.yaw) @ (followed[XY] * scale[XY])
         self.yaw += float(followed[YAW] * scale[YAW])
         return out

@@ -43,6 +43,7 @@ class RegressionConfig:
     shrink_outputs: bool = True
 
     def to_dict(self) -> dict:
+        """The config as a JSON-ready dict of its fields."""
         return asdict(self)
 
 
@@ -235,9 +236,11 @@ class SLPolicy:
         self.meta: dict = {}
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action (float32, in [-1, 1]^3) for one observation."""
         return self.act_batch(np.asarray(obs)[None])[0]
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """The actions (float32, one row per observation) for a batch of observations."""
         return predict(self.actor, np.asarray(obs)).astype(np.float32)
 
     def predict_error(self, obs: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ class TD3Config:
     grad_clip: float = 0.0  # max gradient norm of the actor (0: none)
 
     def to_dict(self) -> dict:
+        """The config as a JSON-ready dict of its fields."""
         return asdict(self)
 
 
@@ -185,6 +186,8 @@ class TD3:
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
+        """Everything a checkpoint needs to resume the agent: the four networks, both
+        optimizers, the update count and the state of the target-smoothing noise's generator."""
         return {
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
@@ -197,6 +200,7 @@ class TD3:
         }
 
     def load_state_dict(self, d: dict) -> None:
+        """Restore the agent from ``state_dict``'s output."""
         self.actor.load_state_dict(d["actor"])
         self.critic.load_state_dict(d["critic"])
         self.actor_target.load_state_dict(d["actor_target"])

@@ -13,7 +13,7 @@ import math
 import os
 from collections.abc import Callable
 
-from tactinsert.evaluation import SEED_LIMIT
+from tactinsert.evaluation.protocol import SEED_LIMIT
 
 
 class UsageError(argparse.ArgumentTypeError, ValueError):

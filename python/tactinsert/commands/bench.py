@@ -14,10 +14,24 @@ from tactinsert.commands import _args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: td3-pendulum, train-speed, update-speed")
-    p.add_argument("name", choices=("td3-pendulum", "train-speed", "update-speed"))
+    """Register ``tactinsert bench`` on the subcommands ``sub``."""
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: td3-pendulum, train-speed, update-speed",
+        description=(
+            "Benchmarks of the learning side. td3-pendulum trains TD3 on Pendulum and checks "
+            "its mean return against -250; train-speed times a short training run of a named "
+            "config (seconds per 1000 RL attempts, split into env and updates); update-speed "
+            "times one TD3 update of the tactile actor, the plain formulation beside the one "
+            "training uses (target actor on the non-terminal rows only, channels_last "
+            "convolutions). The last printed line is one JSON object."
+        ),
+    )
+    p.add_argument(
+        "name", choices=("td3-pendulum", "train-speed", "update-speed"), help="benchmark to run"
+    )
     p.add_argument("--steps", type=_args.integer(1), default=20_000, help="td3-pendulum: env steps")
-    p.add_argument("--seed", type=_args.seed, default=0)
+    p.add_argument("--seed", type=_args.seed, default=0, help="seed (default 0)")
     p.add_argument(
         "--threads",
         type=_args.integer(
@@ -56,6 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the benchmark ``args.name`` and print its results; return 0."""
     if args.out is not None and args.name != "train-speed":
         raise _args.UsageError(f"--out: only train-speed writes a run folder, not {args.name}")
     import torch
@@ -105,7 +120,7 @@ def _train_speed(args: argparse.Namespace) -> int:
     import time
 
     from tactinsert.training import get_config, train
-    from tactinsert.training.trainer import load_checkpoint
+    from tactinsert.training.checkpoints import load_checkpoint
 
     cfg = get_config(args.config)
     env = dataclasses.replace(cfg.env, backend="fake") if args.fake_env else cfg.env

@@ -15,6 +15,7 @@ MAX_SWEEP_DEG = math.degrees(paper.EVAL_THETA_RANGE)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``tactinsert calibrate`` on the subcommands ``sub``."""
     p = sub.add_parser(
         "calibrate",
         help="re-measure a trained RL run's output gains (policy.pt is rewritten)",
@@ -28,11 +29,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the target: their range turned by up to their yaw; a move past it heads for the mirror "
         "image) is tried on top and kept if it returns more. Training does "
         "this at its end; this command redoes it with another method or number of episodes, or "
-        "calibrates a run trained before calibration existed. The actor as trained is kept in "
+        "calibrates a run whose config skipped it (calibration.episodes=0). The actor as "
+        "trained is kept in "
         "checkpoint.pt; policy.pt, calibration.json and summary.json are rewritten.",
     )
     p.add_argument("run", type=Path, metavar="RUN", help="run folder of a finished RL run")
-    p.add_argument("--method", choices=("regression", "critic"), default=None)
+    p.add_argument(
+        "--method",
+        choices=("regression", "critic"),
+        default=None,
+        help="how the gains are measured (default: the config's, regression)",
+    )
     p.add_argument(
         "--episodes",
         type=_args.integer(1),
@@ -65,6 +72,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Measure the gains of the run ``args.run`` again, rewrite its ``policy.pt`` and print
+    what was found and kept; return 0."""
     from tactinsert import atomic_io
     from tactinsert.training import recalibrate
 

@@ -6,11 +6,21 @@ import argparse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("info", help="print versions and the native thread count")
+    """Register ``tactinsert info`` on the subcommands ``sub``."""
+    p = sub.add_parser(
+        "info",
+        help="print versions and the native thread count",
+        description=(
+            "Print the versions of tactinsert, of its native crates and of the main Python "
+            "dependencies (with whether CUDA is available to torch), and the number of threads "
+            "the native code and torch use."
+        ),
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    """Print the versions and thread counts; return 0."""
     import torch
 
     from tactinsert import _native

@@ -1,14 +1,17 @@
-"""``tactinsert render``: one simulated GelSlim frame with its ground truth, or the docs sheet.
+"""tactinsert render: one simulated GelSlim frame with its ground truth, or the docs sheet.
 
-``tactinsert render --object cylinder --pose=0,-60,16.5,90,0,0 --out runs/render`` writes
-``frame.png``, ``reference.png``, ``truth.npz`` (markers, reference markers, depth, contact mask,
-shear), ``truth.json`` (pose, contact summary, grid geometry, config) and
-``contact_sheet.png``. The pose is the object's pose in the pad frame, x, y, z in mm and roll,
-pitch, yaw in degrees (R = Rz(yaw) Ry(pitch) Rx(roll)); without ``--pose`` the object is grasped
-by its side and pressed ``--press`` mm into the gel.
+    tactinsert render --object cylinder --pose=0,-60,16.5,90,0,0 --out runs/render
 
-``tactinsert render --sheet`` writes ``docs/img/rendered_vs_real.png``: real GelSlim 3.0 frames
-(top) beside rendered ones (bottom).
+writes frame.png, reference.png, truth.npz (markers, reference markers, depth, contact mask,
+shear), truth.json (pose, contact summary, grid geometry, config) and contact_sheet.png. The
+pose is the object's pose in the pad frame, x, y, z in mm and roll, pitch, yaw in degrees
+(R = Rz(yaw) Ry(pitch) Rx(roll)); without --pose the object is grasped by its side and pressed
+--press mm into the gel.
+
+    tactinsert render --sheet
+
+writes docs/img/rendered_vs_real.png: real GelSlim 3.0 frames (top) beside rendered ones
+(bottom).
 """
 
 from __future__ import annotations
@@ -27,9 +30,11 @@ DEFAULT_REAL_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "data
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``tactinsert render`` on the subcommands ``sub``."""
     p = sub.add_parser(
         "render",
         help="render a simulated GelSlim frame with ground truth, or the rendered-vs-real sheet",
+        # the module docstring, plain text (no markup) since --help prints it as it is
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -49,23 +54,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--press",
         type=press_mm,
-        default=1.0,
-        help="press depth in mm when --pose is omitted: more than 0 (contact), at most the "
-        "gel's thickness",
+        default=None,
+        help="press depth in mm when --pose is omitted (default 1): more than 0 (contact), at "
+        "most the gel's thickness",
     )
     p.add_argument(
         "--shift",
         type=_args.real(),
         nargs=2,
-        default=(0.0, 0.0),
+        default=None,
         metavar=("DX", "DY"),
-        help="in-plane shift (mm) of the object since the grasp, when --pose is omitted",
+        help="in-plane shift (mm) of the object since the grasp, when --pose is omitted "
+        "(default 0 0)",
     )
     p.add_argument(
         "--twist",
         type=_args.real(-180.0, 180.0, why="an angle in degrees"),
-        default=0.0,
-        help="in-plane rotation (deg) since the grasp, in [-180, 180]",
+        default=None,
+        help="in-plane rotation (deg) since the grasp, when --pose is omitted, in [-180, 180] "
+        "(default 0)",
     )
     p.add_argument("--seed", type=_args.seed, default=0, help="noise seed")
     p.add_argument(
@@ -81,7 +88,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def parse_pose(text: str) -> np.ndarray:
     """'x,y,z,roll,pitch,yaw' (mm, deg) -> [x, y, z, qw, qx, qy, qz] (m)."""
-    from tactinsert.sensor_model import pose_from_euler
+    from tactinsert.sim.transforms import pose_from_euler
 
     try:
         v = [float(s) for s in text.split(",")]
@@ -103,7 +110,7 @@ def pose_arg(text: str) -> np.ndarray:
 
 def press_mm(text: str) -> float:
     """An argparse type: a press depth in mm, in (0, the gel's thickness]."""
-    from tactinsert.sensor_model import SensorConfig
+    from tactinsert.tactile.sensor_model import SensorConfig
 
     gel_mm = 1e3 * SensorConfig().gel_thickness
     return _args.real(
@@ -154,8 +161,10 @@ def _arrows(frame: np.ndarray, ref: np.ndarray, pos: np.ndarray, scale: float = 
 
 
 def render_frame(args: argparse.Namespace) -> int:
-    from tactinsert.objects import get_object
-    from tactinsert.sensor_model import GelSlimSim, SensorConfig, side_contact_pose
+    """Render one frame of ``args.object`` at the given pose (or side contact) and write it
+    with its reference frame, ground truth and contact sheet into the output folder; return 0."""
+    from tactinsert.sim.objects import get_object
+    from tactinsert.tactile.sensor_model import GelSlimSim, SensorConfig, side_contact_pose
 
     get_object(args.object)
     out = atomic_io.check_writable(args.out or Path("runs/render"), folder=True)
@@ -240,9 +249,11 @@ def render_frame(args: argparse.Namespace) -> int:
 
 
 def render_sheet(args: argparse.Namespace) -> int:
+    """Write ``rendered_vs_real.png``: three real GelSlim 3.0 frames of ``args.real_dir`` above
+    three rendered ones; return 0. FileNotFoundError if a real frame is missing."""
     import cv2
 
-    from tactinsert.sensor_model import GelSlimSim, side_contact_pose
+    from tactinsert.tactile.sensor_model import GelSlimSim, side_contact_pose
 
     out = atomic_io.check_writable(args.out or Path("docs/img"), folder=True)
     real_dir = args.real_dir / "gelslim3"
@@ -287,11 +298,26 @@ def render_sheet(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Check that the pose flags go together, then render the frame or the sheet; return 0."""
     if args.grasp_pose is not None and args.pose is None:
         raise UsageError(
             "--grasp-pose: needs --pose (without --pose the grasp is the side contact that "
             "--press, --shift and --twist describe)"
         )
-    if args.sheet and args.pose is not None:
-        raise UsageError("--sheet: renders its own fixed poses; drop --pose and --grasp-pose")
+    side = [
+        f
+        for f, v in (("--press", args.press), ("--shift", args.shift), ("--twist", args.twist))
+        if v is not None
+    ]
+    if args.pose is not None and side:
+        raise UsageError(
+            f"{side[0]}: describes the side contact that --pose replaces; give one or the other"
+        )
+    if args.sheet and (args.pose is not None or side):
+        raise UsageError(
+            "--sheet: renders its own fixed poses; drop --pose, --press, --shift, --twist"
+        )
+    args.press = 1.0 if args.press is None else args.press
+    args.shift = (0.0, 0.0) if args.shift is None else tuple(args.shift)
+    args.twist = 0.0 if args.twist is None else args.twist
     return render_sheet(args) if args.sheet else render_frame(args)

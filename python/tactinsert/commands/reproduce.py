@@ -11,6 +11,7 @@ from tactinsert.commands import _args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``tactinsert reproduce`` on the subcommands ``sub``."""
     p = sub.add_parser(
         "reproduce",
         help="train and evaluate the five policies of Table I; resumes a half-finished run",
@@ -52,8 +53,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the reproduction in its output folder (train, evaluate, compare, plot)
+    and print Table I and the paths written; return 0."""
     from tactinsert import atomic_io
-    from tactinsert.reproduce import STATE_FILE, ReproduceConfig, reproduce
+    from tactinsert.reproduction.pipeline import STATE_FILE, ReproduceConfig, reproduce
 
     if args.quick:
         cfg = ReproduceConfig.quick_preset(out=args.out, seed=args.seed)

@@ -7,14 +7,15 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from tactinsert.scenes import ENVIRONMENTS
+    """Register ``tactinsert scene`` on the subcommands ``sub``."""
+    from tactinsert.sim.scenes import ENVIRONMENTS
 
     p = sub.add_parser(
         "scene",
         help="write the MuJoCo scene of an environment and object",
         description="Write the MJCF of a scene: table, fixture (walls or hole), gripper with two "
-        "GelSlim pads and the object in a compliant grasp. View it with "
-        "`python -m mujoco.viewer --mjcf OUT`.",
+        "GelSlim pads and the object in a compliant grasp. View it with: "
+        "python -m mujoco.viewer --mjcf OUT",
     )
     p.add_argument("--env", default="hole", choices=ENVIRONMENTS, help="environment (default hole)")
     p.add_argument("--object", default="cuboid", help="object name (default cuboid)")
@@ -25,9 +26,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Write the scene's MJCF to ``args.out``, after checking that MuJoCo compiles it; return 0."""
     import mujoco
 
-    from tactinsert import atomic_io, scenes
+    from tactinsert import atomic_io
+    from tactinsert.sim import scenes
 
     atomic_io.check_writable(args.out, folder=False)
     xml = scenes.scene_xml(args.env, args.object)

@@ -1,11 +1,11 @@
-"""``tactinsert track``: track the markers of a real or rendered GelSlim recording.
+"""tactinsert track: track the markers of a real or rendered GelSlim recording.
 
 INPUT is a video file OpenCV can read or a folder of images (sorted by name). The first frame
-is the reference (no contact) unless ``--reference`` names another frame (an index into INPUT
-or an image file). Writes ``markers.csv``, ``slip.csv``, an annotated PNG sequence with flow
-arrows, and a plot of mean displacement, contact and slip over time.
+is the reference (no contact) unless --reference names another frame (an index into INPUT or
+an image file). Writes markers.csv, slip.csv, an annotated PNG sequence with flow arrows, and a
+plot of mean displacement, contact and slip over time.
 
-The recording streams through in chunks of ``--chunk`` frames (read, tracked, written), so a
+The recording streams through in chunks of --chunk frames (read, tracked, written), so a
 long video needs memory for one chunk only; the results equal those of tracking all frames
 at once (the tracker carries its state from chunk to chunk).
 """
@@ -23,17 +23,20 @@ from typing import Any
 import numpy as np
 
 from tactinsert.commands import _args
+from tactinsert.tactile import frames as frame_io
+from tactinsert.tactile.frames import IMAGE_SUFFIXES
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MARKERS_HEADER = ("frame", "marker", "row", "col", "x0", "y0", "x", "y", "tracked")
 SLIP_HEADER = ("frame", "contact", "slip", "deviating", "rotation_deg")
 MAX_CHUNK = 4096
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``tactinsert track`` on the subcommands ``sub``."""
     p = sub.add_parser(
         "track",
         help="track markers of a video or image folder; write CSVs, arrows and a plot",
+        # the module docstring, plain text (no markup) since --help prints it as it is
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -66,15 +69,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _read_image(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"cannot read image {path}")
-    return np.ascontiguousarray(img[:, :, ::-1])
-
-
 class FrameSource:
     """The RGB frames of a video file or a folder of images (sorted by file name), read one
     at a time in order; ``total`` is the frame count where known (folders; videos whose
@@ -89,7 +83,7 @@ class FrameSource:
         self.files: list[Path] | None = None
         self.total: int | None = None
         if path.is_dir():
-            files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            files = frame_io.image_files(path)
             if not files:
                 raise ValueError(
                     f"INPUT folder {path} holds no images ({', '.join(IMAGE_SUFFIXES)})"
@@ -109,7 +103,7 @@ class FrameSource:
 
         if self.files is not None:
             for f in self.files:
-                yield _read_image(f)
+                yield frame_io.read_image(f)
             return
         cap = cv2.VideoCapture(str(self.path))
         try:
@@ -131,7 +125,7 @@ class FrameSource:
             n = len(self.files)
             if not -n <= k < n:
                 raise ValueError(f"--reference {k}: INPUT has {n} frames")
-            return _read_image(self.files[k])
+            return frame_io.read_image(self.files[k])
         if k < 0:
             # The count a container states can be wrong: count by reading.
             n = sum(1 for _ in self)
@@ -161,7 +155,7 @@ def _reference(source: FrameSource, ref: str | None) -> np.ndarray:
         return source.frame(0)
     if ref.lstrip("-").isdigit():
         return source.frame(int(ref))
-    return _read_image(Path(ref))
+    return frame_io.read_image(Path(ref))
 
 
 def marker_rows(reference: Any, result: Any, first: int = 0) -> Iterator[tuple[Any, ...]]:
@@ -210,6 +204,7 @@ class Series:
     slip: list[np.ndarray] = field(default_factory=list)
 
     def add(self, result: Any) -> None:
+        """Append the figures of the next chunk's tracking ``result``."""
         tr = result.tracked
         mag = np.linalg.norm(result.displacement, axis=-1)
         self.mean_mag.append(
@@ -220,6 +215,8 @@ class Series:
         self.slip.append(np.asarray(result.slip, dtype=bool))
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The figures of all frames so far, one array each: ``mean_mag`` (px), ``mean_shift``
+        (frames x 2, px), ``contact`` and ``slip`` (bool)."""
         if not self.contact:
             return {
                 "mean_mag": np.zeros(0),
@@ -233,26 +230,6 @@ class Series:
             "contact": np.concatenate(self.contact),
             "slip": np.concatenate(self.slip),
         }
-
-
-def write_markers_csv(path: Path, reference: Any, result: Any) -> None:
-    """One row per marker per frame: ``frame,marker,row,col,x0,y0,x,y,tracked``."""
-    from tactinsert.atomic_io import atomic_open
-
-    with atomic_open(path, "w") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(MARKERS_HEADER)
-        w.writerows(marker_rows(reference, result))
-
-
-def write_slip_csv(path: Path, result: Any) -> None:
-    """One row per frame: ``frame,contact,slip,deviating,rotation_deg``."""
-    from tactinsert.atomic_io import atomic_open
-
-    with atomic_open(path, "w") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(SLIP_HEADER)
-        w.writerows(slip_rows(result))
 
 
 def annotate(
@@ -317,11 +294,13 @@ def plot(path: Path, series: Series | Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Track the recording ``args.input`` chunk by chunk and write the CSVs, the annotated
+    frames and the plot into the output folder; return 0."""
     import cv2
     from tqdm import tqdm
 
     from tactinsert.atomic_io import atomic_open, check_writable, write_bytes
-    from tactinsert.tracking import MarkerTracker
+    from tactinsert.tactile.tracking import MarkerTracker
 
     out: Path = check_writable(args.out, folder=True)
     progress = not args.no_progress

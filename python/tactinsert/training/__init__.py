@@ -3,13 +3,8 @@
 from __future__ import annotations
 
 from tactinsert.training.config import TrainConfig, config_names, get_config
-from tactinsert.training.trainer import (
-    read_config,
-    read_metrics,
-    recalibrate,
-    run_finished,
-    train,
-)
+from tactinsert.training.metrics import read_metrics, run_finished
+from tactinsert.training.runs import read_config, recalibrate, train
 
 __all__ = [
     "TrainConfig",

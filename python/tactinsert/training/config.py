@@ -17,17 +17,19 @@ import typing
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 from tactinsert.agents.sl import RegressionConfig
 from tactinsert.agents.td3 import TD3Config
-from tactinsert.reward import RewardConfig
-
-TRAINING_OBJECTS = ("cylinder", "hexagon", "ellipse", "cuboid")
+from tactinsert.envs.reward import RewardConfig
+from tactinsert.sim.objects import TRAINING_OBJECTS
+from tactinsert.sim.scenes import ENVIRONMENTS
 
 
 @dataclass
-class EnvConfig:
+class TrainEnvConfig:
     """Which env and how: ``backend`` "sim" is ``tactinsert/Insertion-v0``, "fake" the synthetic
-    stand-in of ``tactinsert.training.fake_env`` (tests and benchmarks of the trainer alone)."""
+    stand-in of ``tactinsert.envs.fake`` (tests and benchmarks of the trainer alone)."""
 
     backend: str = "sim"
     obs_mode: str = "flow"  # "flow" | "rgb" | "ft"
@@ -131,7 +133,7 @@ class CalibrationConfig:
 #
 # The paper's rule: a stage ends when the mean reward of the last 30 episodes is above a
 # threshold and their std is below one. The paper gives neither the threshold nor the unit of e;
-# at our reward scale (``tactinsert.reward``: e = ||(x / 1 mm, y / 1 mm, theta / 1 deg)||, P = 1,
+# at our reward scale (``tactinsert.envs.reward``: e = ||(x / 1 mm, y / 1 mm, theta / 1 deg)||, P = 1,
 # R_s = 10, alpha = 1 on success, else 0) both numbers follow from the reward's definition:
 #
 # 1. An episode's return telescopes. The env makes the first attempt inside ``reset`` (no reward),
@@ -159,7 +161,7 @@ class CalibrationConfig:
 #    the full RL* run and would pin the mean near zero and the std near 5. The rule looks only at
 #    episodes in which the policy acted (``Curriculum.record(..., acted=...)``); their attempts
 #    still count toward the stage budget.
-# tests/test_training.py checks the rule against synthetic episodes built with tactinsert.reward:
+# tests/test_training.py checks the rule against synthetic episodes built with tactinsert.envs.reward:
 # it fires for a policy inserting in 2-3 attempts and does not for one with 15 % failures or
 # one that needs 8-10 attempts.
 
@@ -171,8 +173,6 @@ def initial_error_moments(
 ) -> tuple[float, float]:
     """Mean and std of e_0 for errors uniform in [-xy, xy]^2 x [-theta, theta] (SI), by the
     midpoint rule on an n^3 grid (deterministic; 1e-3 accurate at n = 60)."""
-    import numpy as np
-
     r = reward or RewardConfig()
     u = (np.arange(n) + 0.5) / n * 2.0 - 1.0
     x = u * xy_range / r.xy_unit
@@ -244,7 +244,7 @@ class ExplorationConfig:
 class SLConfig:
     """The SL baseline: random-policy data in each env, then the error regression."""
 
-    envs: tuple[str, ...] = ("line_wall", "corner_wall", "u_wall", "hole")
+    envs: tuple[str, ...] = ENVIRONMENTS
     attempts_per_env: int = 300
     heldout_attempts: int = 100
     regression: RegressionConfig = field(default_factory=lambda: RegressionConfig(epochs=40))
@@ -282,7 +282,7 @@ class TrainConfig:
     # in the named flow and F/T RL configs, off here so that a config of a run trained without
     # it, which lacks the key, reads as it was trained.
     augment_symmetry: bool = False
-    env: EnvConfig = field(default_factory=EnvConfig)
+    env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
@@ -293,13 +293,17 @@ class TrainConfig:
     run: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as nested plain dicts (tuples stay tuples)."""
         return asdict(self)
 
     def to_json(self) -> str:
+        """The config as indented JSON with sorted keys, the form of a run's ``config.json``."""
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """The config that ``to_dict`` (or ``config.json``) holds, nested dataclasses and tuples
+        rebuilt; ValueError for a key the config does not have."""
         return _from_dict(cls, d)
 
 
@@ -355,6 +359,8 @@ def curriculum_stages(
 
 
 def hole_only(objects: tuple[str, ...] = TRAINING_OBJECTS) -> tuple[StageConfig, ...]:
+    """A curriculum of one stage, the hole env with ``objects``, limited by the total budget
+    alone (the configs without a curriculum)."""
     return (StageConfig("hole", objects, budget=None),)
 
 
@@ -377,6 +383,7 @@ def _sl() -> TrainConfig:
 
 
 def sum_sl_attempts(sl: SLConfig) -> int:
+    """The attempts the SL baseline collects for training: ``attempts_per_env`` in each env."""
     return sl.attempts_per_env * len(sl.envs)
 
 
@@ -393,7 +400,7 @@ def _rl_rgb() -> TrainConfig:
     # the sensor could give (``agents.symmetry``).
     return TrainConfig(
         name="rl_rgb",
-        env=EnvConfig(obs_mode="rgb"),
+        env=TrainEnvConfig(obs_mode="rgb"),
         curriculum=CurriculumConfig(stages=curriculum_stages()),
     )
 
@@ -402,7 +409,7 @@ def _rl_ft() -> TrainConfig:
     return TrainConfig(
         name="rl_ft",
         augment_symmetry=True,
-        env=EnvConfig(obs_mode="ft"),
+        env=TrainEnvConfig(obs_mode="ft"),
         network=dataclasses.replace(FT_NETWORK),
         curriculum=CurriculumConfig(stages=hole_only()),
     )
@@ -446,6 +453,7 @@ def quick(cfg: TrainConfig, budget: int = QUICK_BUDGET) -> TrainConfig:
 
 
 def config_names() -> tuple[str, ...]:
+    """The names ``get_config`` accepts: each named config, then each with ``_quick``."""
     return tuple(CONFIGS) + tuple(n + "_quick" for n in CONFIGS)
 
 

@@ -43,13 +43,17 @@ class Curriculum:
 
     @property
     def current(self) -> StageConfig:
+        """The config of the stage being trained."""
         return self.cfg.stages[self.stage]
 
     def name(self) -> str:
+        """A short label of the current stage, ``INDEX:ENV[N OBJECTS]``, e.g. ``0:line_wall[1]``."""
         s = self.current
         return f"{self.stage}:{s.env}[{len(s.objects)}]"
 
     def stop_rule(self) -> bool:
+        """Whether the stage is learnt: the window of episode returns is full, its mean is above
+        the stage's threshold and its standard deviation below ``max_std``."""
         if len(self.rewards) < self.cfg.window:
             return False
         r = np.asarray(self.rewards)
@@ -95,6 +99,7 @@ class Curriculum:
         return StageEvent(True, reason, False)
 
     def state_dict(self) -> dict:
+        """The curriculum's progress for a checkpoint (JSON-ready)."""
         return {
             "stage": self.stage,
             "stage_attempts": self.stage_attempts,
@@ -105,6 +110,7 @@ class Curriculum:
         }
 
     def load_state_dict(self, d: dict) -> None:
+        """Restore the progress ``state_dict`` saved."""
         self.stage = int(d["stage"])
         self.stage_attempts = int(d["stage_attempts"])
         self.stage_episodes = int(d["stage_episodes"])

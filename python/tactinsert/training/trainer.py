@@ -1,5 +1,9 @@
 """The training loop: bootstrap, frozen actor, curriculum, TD3 updates, logs and checkpoints.
 
+Above 500 lines: ``Trainer`` is one state machine whose steps share its state (bootstrap, RL
+episodes, the SL baseline); what can stand alone lives beside it: ``setup`` (env, seeds),
+``checkpoints``, ``calibration``, ``metrics`` and ``runs`` (``train``, ``recalibrate``).
+
 One RL episode is one reset of the env followed by attempts until it ends. Everything the loop
 depends on is saved at episode boundaries in ``checkpoint.pt`` (written atomically): networks,
 optimizers, replay buffer, RNG states (python, numpy, torch), counters, curriculum stage and the
@@ -21,10 +25,7 @@ signals held back until the last of them is in place).
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
-import io
-import json
 import math
 import random
 import signal
@@ -41,109 +42,31 @@ import torch
 
 from tactinsert import atomic_io
 from tactinsert.agents import policy_payload, symmetry
-from tactinsert.agents.calibration import critic_gains, mean_q
-from tactinsert.agents.networks import ActorSpec, TwinCritic, build_actor, channel_stats
+from tactinsert.agents.networks import TwinCritic, build_actor, channel_stats
 from tactinsert.agents.replay import ReplayBuffer
-from tactinsert.agents.search import YAW, XYBound, YawSweep, bound_radius
 from tactinsert.agents.sl import (
     error_to_action,
     fit_regression,
-    fitted_gains,
     predict,
     scale_output_rows,
 )
 from tactinsert.agents.td3 import TD3
-from tactinsert.scenes import ENVIRONMENTS
-from tactinsert.training.config import StageConfig, TrainConfig, get_config
+from tactinsert.sim.scenes import ENVIRONMENTS
+from tactinsert.training import calibration, checkpoints
+from tactinsert.training.calibration import Rollouts
+from tactinsert.training.config import StageConfig, TrainConfig
 from tactinsert.training.curriculum import Curriculum
-
-CHECKPOINT_VERSION = 1
-METRIC_FIELDS = (
-    "episode",
-    "attempts_total",
-    "env",
-    "object",
-    "reward",
-    "success",
-    "attempts",
-    "stage",
-    "stage_name",
-    "actor_frozen",
-    "critic_loss",
-    "actor_loss",
-    "seconds_env",
-    "seconds_update",
-    "acted",
+from tactinsert.training.metrics import write_metrics
+from tactinsert.training.setup import (
+    SEED_BOOT,
+    SEED_HELDOUT,
+    SEED_RL,
+    SEED_SL,
+    action_scale_of,
+    actor_spec_for,
+    episode_seed,
+    make_env,
 )
-# Offsets that keep the per-episode env seeds of the phases apart.
-_SEED_RL, _SEED_BOOT, _SEED_HELDOUT, _SEED_SL, _SEED_CALIB = 0, 1 << 20, 2 << 20, 3 << 20, 4 << 20
-
-
-def make_env(cfg: TrainConfig, env_name: str) -> Any:
-    """The env of ``cfg.env`` (simulated or fake), starting in ``env_name``."""
-    e = cfg.env
-    kwargs = {
-        "env": env_name,
-        "objects": tuple(e.objects),
-        "obs_mode": e.obs_mode,
-        "xy_range": e.xy_range,
-        "theta_range": e.theta_range,
-        "seed": cfg.seed,
-        # a start whose first attempt inserts is the trial's success with zero actions (the
-        # paper's protocol): reset reports it, and the episode loops skip it
-        "inserted_start": "report",
-        **e.kwargs,
-    }
-    if e.backend == "fake":
-        from tactinsert.training.fake_env import FakeInsertionEnv
-
-        return FakeInsertionEnv(**kwargs)
-    if e.backend == "sim":
-        import gymnasium as gym
-
-        import tactinsert.env  # noqa: F401  (registers tactinsert/Insertion-v0)
-        from tactinsert.reward import RewardConfig
-
-        # the TimeLimit never cuts an episode before the env's own truncation (tactinsert.env)
-        steps = (kwargs.get("reward") or RewardConfig()).max_attempts
-        return gym.make(
-            "tactinsert/Insertion-v0",
-            max_episode_steps=steps,
-            disable_env_checker=True,
-            **kwargs,
-        )
-    raise ValueError(f"env.backend: expected 'sim' or 'fake', got {e.backend!r}")
-
-
-def action_scale_of(env: Any) -> np.ndarray:
-    """The env's ACTION_SCALE: action 1.0 in (x m, y m, theta rad)."""
-    scale = getattr(env.unwrapped, "ACTION_SCALE", None)
-    if scale is None:
-        import tactinsert.env as tenv
-
-        scale = tenv.ACTION_SCALE
-    return np.asarray(scale, np.float64).reshape(3)
-
-
-def episode_seed(seed: int, phase: int, index: int) -> int:
-    """A distinct, reproducible env seed for episode ``index`` of a phase."""
-    return int(np.random.SeedSequence([seed, phase + index]).generate_state(1)[0])
-
-
-def actor_spec_for(cfg: TrainConfig, obs_shape: tuple[int, ...]) -> ActorSpec:
-    n = cfg.network
-    return ActorSpec(
-        kind=n.actor,
-        obs_shape=tuple(obs_shape),
-        conv_channels=tuple(n.conv_channels),
-        conv_kernels=tuple(n.conv_kernels),
-        conv_strides=tuple(n.conv_strides),
-        features=n.features,
-        lstm_hidden=n.lstm_hidden,
-        lstm_layers=n.lstm_layers,
-        mlp_hidden=tuple(n.mlp_hidden),
-        input_scale=64.0 if cfg.env.obs_mode == "rgb" else 1.0,
-    )
 
 
 class _StopFlag:
@@ -182,18 +105,6 @@ class Collected:
     rows: list[dict]  # per-episode metrics of the collection
     attempts: int = 0
     groups: list[int] = dataclasses.field(default_factory=list)  # the episode of each observation
-
-
-@dataclasses.dataclass
-class Rollouts:
-    """Episodes of a deterministic actor: the critic's state and the action at every attempt
-    where it acted, the env attempts made (resets' included), each episode's return and end."""
-
-    states: np.ndarray  # (N, 3)
-    actions: np.ndarray  # (N, 3)
-    attempts: int
-    returns: np.ndarray  # (episodes,)
-    successes: np.ndarray  # (episodes,) bool
 
 
 class Trainer:
@@ -367,10 +278,13 @@ class Trainer:
 
     # -- the RL loop ---------------------------------------------------------------------------
     def bootstrap(self) -> None:
+        """Collect random-policy attempts in the bootstrap env, fit the actor to their errors
+        (optionally keeping them in the replay) and write ``bootstrap.json`` and
+        ``bootstrap_policy.pt``."""
         b = self.cfg.bootstrap
         t0 = time.perf_counter()
-        train = self.collect_random(b.env, b.attempts, _SEED_BOOT)
-        heldout = self.collect_random(b.env, b.heldout_attempts, _SEED_HELDOUT)
+        train = self.collect_random(b.env, b.attempts, SEED_BOOT)
+        heldout = self.collect_random(b.env, b.heldout_attempts, SEED_HELDOUT)
         t_collect = time.perf_counter() - t0
         if b.add_to_replay:
             mask = self.symmetries_of(b.env)
@@ -396,12 +310,14 @@ class Trainer:
                 )
 
     def run_episode(self) -> dict[str, Any]:
+        """Run one exploration episode in the current stage, storing its transitions and
+        updating the agent as it goes; return its row of ``metrics.csv``."""
         cfg = self.cfg
         stage: StageConfig = self.curriculum.current
         frozen = self.episode < cfg.exploration.frozen_episodes
         t_env = t_upd = c_env = c_upd = 0.0  # wall and process CPU seconds
         t, c = time.perf_counter(), time.process_time()
-        obs, info = self._reset(_SEED_RL, self.episode, stage.env, tuple(stage.objects))
+        obs, info = self._reset(SEED_RL, self.episode, stage.env, tuple(stage.objects))
         t_env += time.perf_counter() - t
         c_env += time.process_time() - c
         ret, attempts, success = 0.0, 0, bool(info.get("success", False))
@@ -476,7 +392,10 @@ class Trainer:
         return row
 
     def train_rl(self) -> None:
-        from tqdm import tqdm
+        """Train RL: the bootstrap if due, then episodes through the curriculum until the budget
+        is spent, the last stage is learnt or a stop is asked for, checkpointing on the way; a
+        finished run is then calibrated."""
+        from tqdm import tqdm  # lazily: the SL baseline and tests without a bar skip it
 
         cfg = self.cfg
         if cfg.bootstrap.enabled and not self.bootstrapped:
@@ -539,193 +458,12 @@ class Trainer:
         yaw_sweep: float = 0.0,
         xy_bound: float = 0.0,
     ) -> Rollouts:
-        """Episodes ``first``, ... of the deterministic actor (scaled by ``gains`` if given, with
-        a yaw sweep of ``yaw_sweep`` rad steps and a bound of ``xy_bound`` m on the hand's travel:
-        ``agents.search``) in the last stage: objects in
-        turn, env seeds of their own (the same episodes for any gains), no draw from the
-        trainer's RNG, so a later resume stays exact."""
-        stage = self.cfg.curriculum.stages[-1]
-        actor = self.agent.actor
-        if gains is not None:
-            actor = copy.deepcopy(actor)
-            scale_output_rows(actor, np.asarray(gains))
-        sweep = YawSweep(yaw_sweep, float(self.scale[YAW]))
-        bound = XYBound(xy_bound, self.scale)
-        states, actions, returns, successes = [], [], [], []
-        attempts = 0
-        for i in range(first, first + episodes):
-            obj = stage.objects[i % len(stage.objects)]
-            seed = episode_seed(self.cfg.seed, _SEED_CALIB, i)
-            obs, info = self.env.reset(seed=seed, options={"env": stage.env, "object": obj})
-            sweep.reset()
-            bound.reset()
-            over = bool(
-                info.get("done_at_reset", False)
-                or info.get("success", False)
-                or info.get("unstable", False)
-            )
-            ret = 0.0
-            while not over:
-                with torch.no_grad():
-                    x = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
-                    a = bound.apply(sweep.apply(actor(x).squeeze(0).cpu().numpy()))
-                states.append(self.state_of(info))
-                actions.append(a)
-                obs, r, term, trunc, info = self.env.step(a)
-                ret += float(r)
-                over = bool(term or trunc or info.get("unstable", False))
-            attempts += int(info.get("attempts", 1))
-            returns.append(ret)
-            successes.append(bool(info.get("success", False)))
-        dim = len(self.scale)
-        return Rollouts(
-            states=np.asarray(states, np.float32).reshape(-1, self.state_dim),
-            actions=np.asarray(actions, np.float32).reshape(-1, dim),
-            attempts=attempts,
-            returns=np.asarray(returns),
-            successes=np.asarray(successes),
-        )
+        """The deterministic actor's episodes in the last stage (``calibration.rollouts``)."""
+        return calibration.rollouts(self, episodes, first, gains, yaw_sweep, xy_bound)
 
     def calibrate(self) -> None:
-        """Per-output gains of the actor on ``calibration_attempts``, by both rules of
-        ``CalibrationConfig``; the gains of its ``method`` are proposed, the same episodes run
-        again with them, and they are adopted only if their mean return is higher (a gain that
-        fits one step can still stop a policy whose steps help over several: the demo's quick
-        RL* got gains of 0 for x, y and theta). If not, and ``single_outputs``, each proposed
-        gain alone is tried on the same episodes; the best of those that return more is
-        adopted. Last, each step of ``yaw_sweep_deg`` is tried on the same episodes with the
-        gains kept (``agents.search``), and the one that returns most is kept if it returns
-        more than none; then, with ``xy_bound``, the same with the hand's travel bounded by the
-        box where the training's errors put the target (``agents.search.bound_radius``) on top
-        of what was kept."""
-        c = self.cfg.calibration
-        stage = self.cfg.curriculum.stages[-1]
-        t0 = time.perf_counter()
-        trained = self.calibration_attempts(c.episodes)
-        states, actions = trained.states, trained.actions
-        search = critic_gains(self.agent.critic, states, actions, c.grid, c.sweeps)
-        regression = [1.0] * len(self.scale)  # no attempt (every episode inserted at once)
-        if len(states):  # states are error / ACTION_SCALE (then the environment's one-hot)
-            errors = states[:, : len(self.scale)] * self.scale
-            regression = fitted_gains(actions, self._targets(errors)).tolist()
-        proposed = regression if c.method == "regression" else search.gains
-        ones = [1.0] * len(self.scale)
-        check = trained
-        candidates = []  # (gains, the same episodes run with them), in the order tried
-        if proposed != ones:
-            check = self.calibration_attempts(c.episodes, gains=np.asarray(proposed))
-            candidates.append((proposed, check))
-        base = float(trained.returns.mean())
-        if c.single_outputs and not check.returns.mean() > base:
-            for i, g in enumerate(proposed):
-                single = ones[:i] + [g] + ones[i + 1 :]
-                if g != 1.0 and single != proposed:
-                    candidates.append(
-                        (single, self.calibration_attempts(c.episodes, gains=np.asarray(single)))
-                    )
-        better = [(g, r) for g, r in candidates if r.returns.mean() > base]
-        gains, kept = (
-            max(better, key=lambda gr: gr[1].returns.mean()) if better else (ones, trained)
-        )
-        adopted = bool(better)
-        # Then a yaw sweep on top of the gains kept (agents.search): each step on the same
-        # episodes, the one that returns most kept if it returns more than none.
-        sweep_runs = [
-            (
-                deg,
-                self.calibration_attempts(
-                    c.episodes,
-                    gains=np.asarray(gains) if adopted else None,
-                    yaw_sweep=math.radians(deg),
-                ),
-            )
-            for deg in c.yaw_sweep_deg
-        ]
-        kept_return = float(kept.returns.mean())
-        helps = [(d, r) for d, r in sweep_runs if r.returns.mean() > kept_return]
-        sweep_deg = max(helps, key=lambda dr: dr[1].returns.mean())[0] if helps else 0.0
-        before_bound = max([kept_return] + [float(r.returns.mean()) for _, r in helps])
-        # Then the hand's travel bounded by where the training's errors put the target
-        # (agents.search.XYBound), on top of the gains and sweep kept; kept if it returns more.
-        radius = bound_radius(self.cfg.env.xy_range, self.cfg.env.theta_range)
-        bound_run = None
-        if c.xy_bound:
-            bound_run = self.calibration_attempts(
-                c.episodes,
-                gains=np.asarray(gains) if adopted else None,
-                yaw_sweep=math.radians(sweep_deg),
-                xy_bound=radius,
-            )
-        bound_return = None if bound_run is None else float(bound_run.returns.mean())
-        bound_m = radius if bound_return is not None and bound_return > before_bound else 0.0
-        self.calibration = {
-            "env": stage.env,
-            "objects": list(stage.objects),
-            "episodes": c.episodes,
-            "env_attempts": trained.attempts
-            + sum(r.attempts for _, r in candidates)
-            + sum(r.attempts for _, r in sweep_runs)
-            + (0 if bound_run is None else bound_run.attempts),
-            "method": c.method,
-            "gains": gains,
-            "yaw_sweep_rad": math.radians(sweep_deg),  # 0: none (agents.search)
-            "yaw_sweep_candidates": [  # each step with the gains kept, on the same episodes
-                {"deg": d, "return": float(r.returns.mean()), "success": float(r.successes.mean())}
-                for d, r in sweep_runs
-            ],
-            "return_kept": kept_return,  # the same episodes with the gains kept, no sweep
-            "xy_bound_m": bound_m,  # 0: none (agents.search.XYBound)
-            "xy_bound_return": bound_return,  # None: not tried
-            "xy_bound_success": None if bound_run is None else float(bound_run.successes.mean()),
-            "return_before_bound": before_bound,  # the gains and sweep kept, no bound
-            "proposed_gains": proposed,
-            "adopted": adopted,
-            "candidates": [  # every set of gains tried on the same episodes
-                {
-                    "gains": g,
-                    "return": float(r.returns.mean()),
-                    "success": float(r.successes.mean()),
-                }
-                for g, r in candidates
-            ],
-            "critic_gains": search.gains,
-            "regression_gains": regression,
-            "validation": {  # the same episodes with the actor as trained / the proposed gains
-                "return_trained": float(trained.returns.mean()),
-                "return_proposed": float(check.returns.mean()),
-                "success_trained": float(trained.successes.mean()),
-                "success_proposed": float(check.successes.mean()),
-            },
-            "q_before": search.q_before,  # the critic's mean Q at gains 1 ...
-            "q_after": mean_q(self.agent.critic, states, actions, gains),  # nan without attempts
-            "points": search.points,
-            "curves": search.curves,  # ... and along each output's gain (critic_gains)
-            "seconds": time.perf_counter() - t0,
-        }
-        if self.progress:
-            v = self.calibration["validation"]
-            g = ", ".join(f"{x:.2f}" for x in proposed)
-            kept_gains = ", ".join(f"{x:.2f}" for x in gains)
-            tried = ", ".join(f"{d:g} deg {r.returns.mean():.2f}" for d, r in sweep_runs)
-            print(
-                f"calibration ({c.method}): gains ({g}) from {search.points} attempts of "
-                f"{c.episodes} episodes; mean return {v['return_trained']:.2f} as trained, "
-                f"{v['return_proposed']:.2f} with them; "
-                + (f"adopted: ({kept_gains})" if adopted else "not adopted")
-                + (
-                    f"; yaw sweep ({tried}; {kept_return:.2f} without): "
-                    + (f"{sweep_deg:g} deg steps kept" if sweep_deg else "none kept")
-                    if sweep_runs
-                    else ""
-                )
-                + (
-                    f"; x, y bound at {1e3 * radius:.2f} mm ({bound_return:.2f}, "
-                    f"{before_bound:.2f} without): " + ("kept" if bound_m else "not kept")
-                    if bound_return is not None
-                    else ""
-                ),
-                flush=True,
-            )
+        """Calibrate the actor's outputs (``tactinsert.training.calibration.calibrate``)."""
+        calibration.calibrate(self)
 
     def _log(self, row: dict, recent: deque) -> None:
         self._write_metrics()
@@ -745,15 +483,17 @@ class Trainer:
 
     # -- SL baseline ---------------------------------------------------------------------------
     def train_sl(self) -> None:
+        """Train the SL baseline: collect random-policy attempts in each of its envs, fit the
+        actor to their errors, write ``sl.json`` and save the finished run."""
         sl = self.cfg.sl
         t0 = time.perf_counter()
         train = Collected([], [], [], [])
         held = Collected([], [], [], [])
         masks: list[int] = []  # per training point, with augment_symmetry
         for k, env_name in enumerate(sl.envs):
-            c = self.collect_random(env_name, sl.attempts_per_env, _SEED_SL + 4096 * k)
+            c = self.collect_random(env_name, sl.attempts_per_env, SEED_SL + 4096 * k)
             h = self.collect_random(
-                env_name, sl.heldout_attempts // max(1, len(sl.envs)) or 1, _SEED_HELDOUT + 4096 * k
+                env_name, sl.heldout_attempts // max(1, len(sl.envs)) or 1, SEED_HELDOUT + 4096 * k
             )
             train.obs += c.obs
             train.errors += c.errors
@@ -789,12 +529,7 @@ class Trainer:
 
     # -- persistence ---------------------------------------------------------------------------
     def _write_metrics(self) -> None:
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, extrasaction="ignore")
-        w.writeheader()
-        for row in self.metrics:
-            w.writerow(row)
-        atomic_io.write_text(self.out / "metrics.csv", buf.getvalue())
+        write_metrics(self.out, self.metrics)
 
     def policy(self) -> dict[str, Any]:
         """The deployable policy: the actor, scaled by the calibration's gains if there are."""
@@ -821,249 +556,29 @@ class Trainer:
         )
 
     def checkpoint(self) -> dict[str, Any]:
-        return {
-            "version": CHECKPOINT_VERSION,
-            "config": self.cfg.to_dict(),
-            "policy": self.policy(),
-            "agent": self.agent.state_dict(),
-            "replay": self.replay.state_dict(),
-            "curriculum": self.curriculum.state_dict(),
-            "rng": {
-                "python": random.getstate(),
-                "numpy": self.rng.bit_generator.state,
-                "torch": torch.get_rng_state(),
-                # The env is reseeded from (seed, episode) at every reset; its generator's state
-                # at the boundary is kept for the record only.
-                "env": _env_rng_state(self.env),
-            },
-            "counters": {
-                "episode": self.episode,
-                "attempts_total": self.attempts_total,
-                "bootstrapped": self.bootstrapped,
-                "finished": self.finished,
-                "seconds": dict(self.seconds),
-                "cpu_seconds": dict(self.cpu_seconds),
-            },
-            "metrics": list(self.metrics),
-            "bootstrap": self.bootstrap_result,
-            "calibration": self.calibration,
-        }
+        """Everything a resume needs (``tactinsert.training.checkpoints.checkpoint``)."""
+        return checkpoints.checkpoint(self)
 
     def save(self) -> None:
+        """Write the checkpoint, ``policy.pt`` and ``calibration.json`` together, atomically."""
         self._last_save = time.perf_counter()
-        ck = self.checkpoint()
-        with atomic_io.uninterrupted():  # the checkpoint, its policy and calibration agree
-            atomic_io.write_with(self.out / "checkpoint.pt", lambda f: torch.save(ck, f))
-            atomic_io.write_with(self.out / "policy.pt", lambda f: torch.save(ck["policy"], f))
-            if self.calibration is not None:
-                atomic_io.write_json(self.out / "calibration.json", self.calibration)
+        checkpoints.save(self)
 
     def load(self, ck: dict[str, Any]) -> None:
-        if ck.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(
-                f"checkpoint: expected version {CHECKPOINT_VERSION}, got {ck.get('version')}"
-            )
-        self.agent.load_state_dict(ck["agent"])
-        self.replay.load_state_dict(ck["replay"])
-        self.curriculum.load_state_dict(ck["curriculum"])
-        rng = ck["rng"]
-        random.setstate(rng["python"])
-        self.rng.bit_generator.state = rng["numpy"]
-        torch.set_rng_state(rng["torch"])
-        c = ck["counters"]
-        self.episode = int(c["episode"])
-        self.attempts_total = int(c["attempts_total"])
-        self.bootstrapped = bool(c["bootstrapped"])
-        self.finished = bool(c["finished"])
-        self.seconds = dict(c["seconds"])
-        self.cpu_seconds = dict(c.get("cpu_seconds", {"env": 0.0, "update": 0.0}))
-        self.metrics = list(ck["metrics"])
-        self.bootstrap_result = ck["bootstrap"]
-        self.calibration = ck.get("calibration")  # absent in runs from before calibration
+        """Take the state of the checkpoint ``ck`` (as ``checkpoint`` made it)."""
+        checkpoints.restore(self, ck)
 
     def open_writer(self, purge_step: int | None) -> None:
+        """Open the TensorBoard writer in ``OUT/tb`` when the config asks for one, dropping the
+        events from ``purge_step`` on (those past a resumed checkpoint)."""
         if not self.cfg.run.tensorboard:
             return
-        from torch.utils.tensorboard import SummaryWriter
+        from torch.utils.tensorboard import SummaryWriter  # lazily: seconds of start-up
 
         self.writer = SummaryWriter(log_dir=str(self.out / "tb"), purge_step=purge_step)
 
     def close(self) -> None:
+        """Close the TensorBoard writer, if any, and the env."""
         if self.writer is not None:
             self.writer.close()
         self.env.close()
-
-
-def _env_rng_state(env: Any) -> Any:
-    try:
-        return env.unwrapped.np_random.bit_generator.state
-    except AttributeError:
-        return None
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a run's ``checkpoint.pt`` (tensors and plain Python data only: ``weights_only``)."""
-    return torch.load(path, map_location="cpu", weights_only=True)
-
-
-def train(
-    config: TrainConfig | str,
-    out: str | Path,
-    seed: int | None = None,
-    budget: int | None = None,
-    resume: bool = False,
-    progress: bool = True,
-) -> Path:
-    """Train a policy into the run folder ``out`` and return it.
-
-    ``config``: a TrainConfig or a named config. ``seed``/``budget`` override the config's.
-    ``resume``: continue from ``out/checkpoint.pt`` (its config wins; ``budget`` may raise the
-    total), exactly where it stopped.
-    """
-    out = Path(out)
-    ck = None
-    if resume:
-        path = out / "checkpoint.pt"
-        if not path.is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint at {path}")
-        ck = load_checkpoint(path)
-        cfg = TrainConfig.from_dict(ck["config"])
-        if seed is not None and seed != cfg.seed:
-            raise ValueError(f"seed: the run was trained with seed {cfg.seed}, got {seed}")
-    else:
-        cfg = get_config(config) if isinstance(config, str) else config
-        if seed is not None:
-            cfg = dataclasses.replace(cfg, seed=seed)
-    if budget is not None:
-        if budget < 1:
-            raise ValueError(f"budget: expected >= 1 attempts, got {budget}")
-        cfg = dataclasses.replace(cfg, budget=int(budget))
-    out.mkdir(parents=True, exist_ok=True)
-    threads_before = torch.get_num_threads()
-    capacity = 0 if ck is None else _replay_capacity(ck)
-    trainer = Trainer(cfg, out, progress=progress, replay_capacity=capacity)
-    if ck is not None:
-        trainer.load(ck)
-        if trainer.attempts_total < cfg.budget and not trainer.curriculum.done:
-            trainer.finished = False
-            trainer.calibration = None  # the actor trains on: its gains are chosen again
-    atomic_io.write_json(out / "config.json", cfg.to_dict())
-    trainer.open_writer(purge_step=trainer.attempts_total if ck is not None else None)
-    try:
-        with trainer.stop.installed():
-            if cfg.algo == "sl":
-                if not trainer.finished:
-                    trainer.train_sl()
-            elif cfg.algo == "td3":
-                trainer.train_rl()
-            else:
-                raise ValueError(f"algo: expected 'td3' or 'sl', got {cfg.algo!r}")
-    finally:
-        trainer.close()
-        torch.set_num_threads(threads_before)
-    atomic_io.write_json(out / "summary.json", summary(trainer))
-    return out
-
-
-def _replay_capacity(ck: dict[str, Any]) -> int:
-    """The replay capacity a resumed trainer needs: a wrapped ring keeps its size (0: the
-    config's)."""
-    r = ck["replay"]
-    return int(r["capacity"]) if r["size"] == r["capacity"] else 0
-
-
-def recalibrate(
-    run: str | Path,
-    method: str | None = None,
-    episodes: int | None = None,
-    progress: bool = True,
-    yaw_sweep_deg: tuple[float, ...] | None = None,
-    xy_bound: bool | None = None,
-) -> dict[str, Any]:
-    """Calibrate a finished RL run again, by ``method`` and/or on ``episodes`` episodes and/or
-    with the sweep steps ``yaw_sweep_deg`` (empty: no sweep; default: its config's) and/or with
-    the x, y bound tried or not (``xy_bound``; default: its config's), and rewrite
-    its policy.pt, checkpoint, calibration.json, config.json and summary.json. The actor as
-    trained is untouched; returns the new calibration."""
-    run = Path(run)
-    path = run / "checkpoint.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"recalibrate: no checkpoint at {path}")
-    ck = load_checkpoint(path)
-    cfg = TrainConfig.from_dict(ck["config"])
-    if cfg.algo != "td3":
-        raise ValueError(f"recalibrate: {run} is an {cfg.algo!r} run; only RL runs have a critic")
-    given = (
-        ("method", method),
-        ("episodes", episodes),
-        ("yaw_sweep_deg", yaw_sweep_deg),
-        ("xy_bound", xy_bound),
-    )
-    over = {k: v for k, v in given if v is not None}
-    if "yaw_sweep_deg" in over:
-        over["yaw_sweep_deg"] = tuple(float(d) for d in over["yaw_sweep_deg"])
-    cal = dataclasses.replace(cfg.calibration, **over)  # validates the method
-    if cal.episodes < 1:
-        raise ValueError(f"recalibrate: expected episodes >= 1, got {cal.episodes}")
-    cfg = dataclasses.replace(cfg, calibration=cal)
-    threads_before = torch.get_num_threads()
-    trainer = Trainer(cfg, run, progress=progress, replay_capacity=_replay_capacity(ck))
-    try:
-        trainer.load(ck)
-        if not trainer.finished:
-            raise ValueError(
-                f"recalibrate: {run} has not finished training "
-                "(tactinsert train --resume finishes and calibrates it)"
-            )
-        trainer.calibrate()
-        with atomic_io.uninterrupted():  # the run's files agree on the new calibration
-            trainer.save()
-            atomic_io.write_json(run / "config.json", cfg.to_dict())
-            atomic_io.write_json(run / "summary.json", summary(trainer))
-    finally:
-        trainer.close()
-        torch.set_num_threads(threads_before)
-    return trainer.calibration or {}
-
-
-def summary(trainer: Trainer) -> dict[str, Any]:
-    """Totals of a run: counts, success, wall time split (env vs updates)."""
-    m = trainer.metrics
-    return {
-        "config": trainer.cfg.name,
-        "episodes": trainer.episode,
-        "attempts_total": trainer.attempts_total,
-        "finished": trainer.finished,
-        "stage": trainer.curriculum.stage,
-        "curriculum_history": trainer.curriculum.history,
-        "success_rate_last_30": float(np.mean([r["success"] for r in m[-30:]])) if m else None,
-        "seconds": trainer.seconds,
-        "cpu_seconds": trainer.cpu_seconds,
-        "bootstrap": None
-        if trainer.bootstrap_result is None
-        else {k: v for k, v in trainer.bootstrap_result.items() if k != "epoch_losses"},
-        "calibration": None
-        if trainer.calibration is None
-        else {k: v for k, v in trainer.calibration.items() if k != "curves"},
-    }
-
-
-def run_finished(run: Path) -> bool:
-    """Whether the trainer says the run in ``run`` finished (its summary.json), not stopped by
-    Ctrl-C. Without a summary (another trainer) a normal return counts as finished."""
-    s = run / "summary.json"
-    if not s.is_file():
-        return True
-    try:
-        return bool(json.loads(s.read_text()).get("finished", True))
-    except (OSError, json.JSONDecodeError):
-        return False
-
-
-def read_metrics(run: str | Path) -> list[dict[str, str]]:
-    with open(Path(run) / "metrics.csv", newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def read_config(run: str | Path) -> TrainConfig:
-    return TrainConfig.from_dict(json.loads((Path(run) / "config.json").read_text()))

@@ -1,0 +1,1 @@
+"""Analyses of the tactile signal: pose-error readouts, the blocked detector's calibration."""

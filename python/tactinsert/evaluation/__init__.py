@@ -1,0 +1,1 @@
+"""The paper's evaluation protocol: trials, statistics, results files, runners and tables."""

@@ -1,0 +1,1 @@
+"""The reproduction of Table I: the resumable pipeline, its report, the findings, the plots."""

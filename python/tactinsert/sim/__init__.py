@@ -1,0 +1,1 @@
+"""The simulated world: the object catalogue, the MuJoCo scenes, the robot, rigid transforms."""

@@ -1,0 +1,1 @@
+"""Tactile sensing: the simulated GelSlim, marker tracking, the sensor pair, blocked or not."""
