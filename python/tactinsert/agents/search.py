@@ -36,6 +36,9 @@ import numpy as np
 from tactinsert.envs.config import ACTION_SCALE
 from tactinsert.sim.transforms import rot2
 
+# The largest sweep step (deg): the pattern's largest turn is 4 steps, one unit yaw action.
+MAX_SWEEP_STEP_DEG = math.degrees(float(ACTION_SCALE[2]) / 4)
+
 YAW = 2  # the action's yaw component (dx, dy, dtheta)
 PATTERN = (0, 1, -1, 2, -2)  # yaw offsets from the episode's start, in steps, visited in turn
 
@@ -58,7 +61,7 @@ class YawSweep:
     leaves actions as they are. The sum with the actor's own yaw is clipped to [-1, 1].
     """
 
-    def __init__(self, step: float = 0.0, action_scale: float = math.radians(10.0)) -> None:
+    def __init__(self, step: float = 0.0, action_scale: float = float(ACTION_SCALE[2])) -> None:
         step, action_scale = float(step), float(action_scale)
         if not (math.isfinite(action_scale) and action_scale > 0):
             raise ValueError(f"yaw sweep: action_scale must be > 0, got {action_scale}")

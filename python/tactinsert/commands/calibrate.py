@@ -6,12 +6,11 @@ import argparse
 import math
 from pathlib import Path
 
-from tactinsert import paper
+from tactinsert.agents.search import MAX_SWEEP_STEP_DEG
 from tactinsert.commands import _args
 
 # The largest sweep step: the protocol's yaw errors lie within +-EVAL_THETA_RANGE, and a step
 # beyond that range sweeps past every one of them.
-MAX_SWEEP_DEG = math.degrees(paper.EVAL_THETA_RANGE)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -50,10 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--yaw-sweep-deg",
         type=_args.real(
             0.0,
-            MAX_SWEEP_DEG,
+            MAX_SWEEP_STEP_DEG,
             lo_open=True,
-            why=f"a step past the protocol's +-{MAX_SWEEP_DEG:g} deg of yaw error sweeps past "
-            "every error",
+            why="the sweep's largest turn is 4 steps, at most one unit yaw action",
         ),
         nargs="*",
         default=None,

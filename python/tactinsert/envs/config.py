@@ -88,10 +88,8 @@ def sensor_config_for(physics: scenes.GraspPhysics, config: Any = None) -> Any:
 
     One interface, one friction: the grasp slips when the pads' traction reaches
     ``grip_friction`` x the normal force, so the gel's stuck region must give way at the same
-    ratio. With the sensor's own default (1.0, against the grasp's 0.35) the gel surface was
-    dragged up to 3.3 mm (85 px, 2.7 marker spacings) on a 2 mm gel by a blocked object, and the
-    tracker lost the marker grid on 41 % of the pads of random hole attempts (docs/results.md,
-    probe section)."""
+    ratio. With the sensor's own default friction a blocked object drags the gel surface by
+    marker spacings, and the tracker loses the grid (docs/results.md, "Environment and probe")."""
     default = SensorConfig()
     base = config or default
     scale = float(base.friction) / float(default.friction)

@@ -33,23 +33,15 @@ fixture closes both sides of an axis, the whole clearance for a one-sided wall.
 - ``hole``: the object's footprint grown by 1.5 mm (3 mm clearance across), cut through a plate
   built of one box per edge of the grown outline.
 
-Why half: read per side, a 3 mm clearance let 56.6 % of the paper's evaluation trials (errors
-within 5 mm and 10 degrees) insert at the first attempt, before any action, whereas the paper's
-SL baseline inserted only 15 % of the cuboids in 15 attempts and its hole episodes took ~7
-attempts each (2000 attempts in 300 episodes); see docs/results.md.
+Why half: the paper's "3 mm clearance" is read across the opening, as fits are; read per side it
+would let most of the evaluation's starts insert before any action (docs/results.md,
+"Environment and probe", has the measurements).
 
 An attempt counts as inserted when the object entered the fixture's free region
 (``free_region``: its final bottom outline inside the hole's opening, or on the free side of
 the walls) and its bottom went ``DescentConfig.insert_depth`` below the fixture top (see
-``tactinsert.sim.robot``). Because the grasp is compliant, an
-overlap of up to about 2 mm with an edge is pushed aside and slides in. Measured in the hole
-with a centred grasp (`side_gap` 1.5 mm, 1/960 s; error along one axis, 0.5 mm steps): x and y
-errors block from 3.5 mm for the cuboid, small bottle, charger and paper box, from 3.0 mm for
-the cylinder and the ellipse, from 4.0 mm in x (3.5 in y) for the hexagon; the big bottle's
-5 mm chamfer guides it in up to 5.5 mm (x) and 4.0 mm (y). A yaw error alone blocks the cuboid from 7
-degrees, the paper box from 6, the charger from 12, the hexagon from 15; round objects never.
-With errors uniform within 5 mm and 10 degrees, 23 % of first attempts insert (320 samples;
-cuboid 7.5 %, charger 2.5 %, big bottle 87.5 %).
+``tactinsert.sim.robot``). Because the grasp is compliant, an object that overlaps an edge by
+a little is pushed aside and slides in; how far, per object, is in docs/results.md.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from tactinsert.agents.search import MAX_SWEEP_STEP_DEG
 from tactinsert.agents.sl import RegressionConfig
 from tactinsert.agents.td3 import TD3Config
 from tactinsert.envs.reward import RewardConfig
@@ -122,10 +123,10 @@ class CalibrationConfig:
             raise ValueError(
                 f"calibration.method: expected 'critic' or 'regression', got {self.method!r}"
             )
-        if not all(math.isfinite(d) and 0.0 < d <= 2.5 for d in self.yaw_sweep_deg):
+        if not all(math.isfinite(d) and 0.0 < d <= MAX_SWEEP_STEP_DEG for d in self.yaw_sweep_deg):
             raise ValueError(
-                "calibration.yaw_sweep_deg: expected steps in (0, 2.5] degrees (a quarter of "
-                f"the unit action at most), got {self.yaw_sweep_deg}"
+                f"calibration.yaw_sweep_deg: expected steps in (0, {MAX_SWEEP_STEP_DEG:g}] degrees "
+                f"(a quarter of the unit action at most), got {self.yaw_sweep_deg}"
             )
 
 
