@@ -100,6 +100,9 @@ def test_readme_quickstart_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
 
 
 DOCS = [README, *sorted((README.parent / "docs").glob("*.md"))]
+# a name relative to the package in the docs' prose: `sim.robot.DescentConfig`
+SUBPACKAGES = "sim|tactile|envs|agents|training|evaluation|reproduction|analysis|commands"
+RELATIVE = re.compile(r"`((?:" + SUBPACKAGES + r")(?:\.[A-Za-z_]\w*)+)(?:\(\))?`")
 # ``from tactinsert.a import b, c`` in a code block
 IMPORT = re.compile(r"^\s*(?:#.*?)?from (tactinsert(?:\.\w+)*) import ([\w, ]+)", re.MULTILINE)
 
@@ -110,6 +113,9 @@ def test_names_in_the_markdown_docs_exist() -> None:
         text = path.read_text(encoding="utf-8")
         for ref in REFERENCE.findall(text):
             if not _resolves(ref):
+                broken.append(f"{path.name}: {ref}")
+        for ref in RELATIVE.findall(text):
+            if not _resolves(f"tactinsert.{ref}"):
                 broken.append(f"{path.name}: {ref}")
         for module, names in IMPORT.findall(text):
             for name in (n.strip() for n in names.split(",")):
