@@ -42,7 +42,7 @@ lint: setup
 	$(VENV)/bin/ruff format --check python tests benches
 
 py-test: build
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup tests
 
 # The API reference, from the docstrings, into target/apidocs/ (index.html). Warnings are errors,
 # so a docstring pdoc cannot render fails; tests/test_docs.py checks the cross-references.

@@ -1,5 +1,6 @@
 """Shared pytest fixtures: the real GelSlim frames and the paper's LaTeX source, read from
-outside the project (``../shared/``; they may not be copied in), and torch's thread count."""
+outside the project (``../shared/``; they may not be copied in), and torch's thread count; and
+the grouping of tests for pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,15 @@ DEFAULT_PAPER_TEX = REPO_ROOT.parent / "shared" / "reference" / "tactile-rl-inse
 def _outside_path(env: str, default: Path) -> Path:
     value = os.environ.get(env)
     return Path(value) if value else default
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Keep each test module on one xdist worker (its module-scoped fixtures, the simulator
+    scenes and rendered acquisitions, are built once), unless the module names its own
+    ``xdist_group`` (the Ray tests share one, so only one Ray cluster runs at a time)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 @pytest.fixture(scope="session")

@@ -111,21 +111,30 @@ def actor_from_state(
     return actor.to(device)
 
 
+# The files of a run folder that hold a policy, in the order load_policy looks for them.
+POLICY_FILES: tuple[str, ...] = ("policy.pt", "checkpoint.pt")
+
+
+def policy_file(path: str | Path) -> Path:
+    """The file that ``load_policy(path)`` reads: ``path`` itself, or the first of
+    ``POLICY_FILES`` in the run folder ``path``; FileNotFoundError if there is none."""
+    p = Path(path)
+    if p.is_dir():
+        for name in POLICY_FILES:
+            if (p / name).is_file():
+                return p / name
+        raise FileNotFoundError(f"no {' or '.join(POLICY_FILES)} in {p}")
+    if not p.is_file():
+        raise FileNotFoundError(f"policy file not found: {p}")
+    return p
+
+
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorPolicy | SLPolicy:
     """Load a policy from a run folder (its ``policy.pt``, else ``checkpoint.pt``) or a file.
 
     An SL run gives an ``SLPolicy`` (it also has ``predict_error``), any other an ``ActorPolicy``.
     """
-    p = Path(path)
-    if p.is_dir():
-        for name in ("policy.pt", "checkpoint.pt"):
-            if (p / name).is_file():
-                p = p / name
-                break
-        else:
-            raise FileNotFoundError(f"no policy.pt or checkpoint.pt in {p}")
-    if not p.is_file():
-        raise FileNotFoundError(f"policy file not found: {p}")
+    p = policy_file(path)
     # Policies and checkpoints hold only tensors and plain Python data.
     data = torch.load(p, map_location=device, weights_only=True)
     if isinstance(data, dict) and "policy" in data:

@@ -75,11 +75,8 @@ def run(args: argparse.Namespace) -> int:
         raise _args.UsageError(f"--out: only train-speed writes a run folder, not {args.name}")
     import torch
 
-    threads = (
-        args.threads if args.threads is not None else (1 if args.name == "td3-pendulum" else 0)
-    )
-    if threads > 0:
-        torch.set_num_threads(threads)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     if args.name == "td3-pendulum":
         return _pendulum(args)
     if args.name == "update-speed":
@@ -134,7 +131,7 @@ def _train_speed(args: argparse.Namespace) -> int:
             cfg.run,
             tensorboard=False,
             checkpoint_every=10**9,
-            torch_threads=cfg.run.torch_threads if args.threads is None else args.threads,
+            torch_threads=args.threads,
         ),
     )
     from tactinsert import atomic_io

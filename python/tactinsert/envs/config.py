@@ -20,8 +20,9 @@ from tactinsert.envs.attempt import AttemptConfig
 from tactinsert.sim import scenes
 from tactinsert.sim.objects import ALL_OBJECTS, TRAINING_OBJECTS
 from tactinsert.sim.robot import DescentConfig, GraspVariation
+from tactinsert.tactile.detector import BlockedDetector
 from tactinsert.tactile.sensor_model import SensorConfig
-from tactinsert.tactile.tracking import subsample_indices
+from tactinsert.tactile.tracking import TrackerConfig, subsample_indices
 
 ACTION_SCALE = np.array([0.006, 0.006, math.radians(10.0)])  # (m, m, rad) per unit action
 OBS_MODES = ("flow", "rgb", "ft")
@@ -81,7 +82,9 @@ def ft_indices(n: int = 120, keep: int = FT_KEPT) -> np.ndarray:
     return np.round(np.linspace(0, n - 1, keep)).astype(np.int64)
 
 
-def sensor_config_for(physics: scenes.GraspPhysics, config: Any = None) -> Any:
+def sensor_config_for(
+    physics: scenes.GraspPhysics, config: SensorConfig | None = None
+) -> SensorConfig:
     """The sensor config the env renders with: ``config`` (default ``SensorConfig()``) with the
     gel/object friction set to the grasp's, ``physics.grip_friction`` (scaled by
     ``config.friction / SensorConfig().friction``, so domain randomisation still varies it).
@@ -110,9 +113,9 @@ class EnvConfig:
     physics: scenes.GraspPhysics = field(default_factory=scenes.GraspPhysics)
     descent: DescentConfig = field(default_factory=DescentConfig)
     reward: rwd.RewardConfig = field(default_factory=rwd.RewardConfig)
-    # tactinsert.tactile.sensor_model.SensorConfig; None = defaults. Its friction is read as a
-    # scale of physics.grip_friction (one gel/object friction: see sensor_config_for)
-    sensor_config: Any = None
+    # None = SensorConfig() defaults. Its friction is read as a scale of physics.grip_friction
+    # (one gel/object friction: see sensor_config_for)
+    sensor_config: SensorConfig | None = None
     randomize_sensor: bool = False  # a SensorConfig.randomized(rng) per seeded reset
     render_all_frames: bool = True  # False: render/track only the 12 kept frames (faster)
     # which frames' pixels a reading keeps (every frame is rendered and tracked either way):
@@ -120,10 +123,9 @@ class EnvConfig:
     # none otherwise), "observed" the 12 observed frames (observation_for(res, "rgb") in any
     # mode), "all"
     keep_rgb: str = "auto"
-    tracker_config: Any = None  # tactinsert.tactile.tracking.TrackerConfig; None = its defaults
-    # how the tracker's slip evidence becomes "blocked"
-    # (tactinsert.tactile.detector.BlockedDetector)
-    blocked_detector: Any = None  # None = BlockedDetector() defaults
+    tracker_config: TrackerConfig | None = None  # None = TrackerConfig() defaults
+    # how the tracker's slip evidence becomes "blocked"; None = BlockedDetector() defaults
+    blocked_detector: BlockedDetector | None = None
     # a sampled start whose first attempt (made in reset) inserts: "redraw" draws another start
     # (plain Gymnasium clients: reset never returns an episode that is over), "report" returns
     # it with info["done_at_reset"] (the paper's protocol: a success with zero actions)

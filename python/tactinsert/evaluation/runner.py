@@ -411,18 +411,6 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def checkpoint_file(path: Path) -> Path | None:
-    """The policy file that ``path`` names: the file itself, else the first of the run folder's
-    known names found, else its first ``*.pt`` by name; None if it holds none."""
-    if path.is_file():
-        return path
-    for name in ("policy.pt", "best.pt", "checkpoint.pt", "last.pt"):  # load_policy's order
-        if (path / name).is_file():
-            return path / name
-    found = sorted(path.glob("*.pt"))
-    return found[0] if found else None
-
-
 def _run_config(path: Path) -> dict[str, Any]:
     folder = path if path.is_dir() else path.parent
     cfg = folder / "config.json"
@@ -465,10 +453,10 @@ def load_any(spec: str | Path) -> tuple[Any, str, dict[str, Any]]:
         raise FileNotFoundError(
             f"policy: {s!r} is neither a run folder, a checkpoint nor one of {sorted(SCRIPTED)}"
         )
-    from tactinsert.agents import load_policy
+    from tactinsert.agents import load_policy, policy_file
 
     pol = load_policy(path)
-    ckpt = checkpoint_file(path)
+    ckpt = policy_file(path)
     run_cfg = _run_config(path)
     meta = getattr(pol, "meta", None)
     mode = (
@@ -485,8 +473,8 @@ def load_any(spec: str | Path) -> tuple[Any, str, dict[str, Any]]:
     name = _find_key(run_cfg, "name") or (path.name if path.is_dir() else path.parent.name)
     source = {
         "path": str(path),
-        "checkpoint": str(ckpt) if ckpt else None,
-        "sha256": file_sha256(ckpt) if ckpt else None,
+        "checkpoint": str(ckpt),
+        "sha256": file_sha256(ckpt),
         "obs_mode": mode,
     }
     sweep = getattr(pol, "sweep", None)

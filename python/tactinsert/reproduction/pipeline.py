@@ -41,7 +41,6 @@ from tactinsert.evaluation.protocol import EvalConfig
 from tactinsert.evaluation.results import TRIALS_JOURNAL, EvalResult, load_result
 from tactinsert.evaluation.runner import (
     EnvFactory,
-    checkpoint_file,
     evaluate,
     file_sha256,
     load_any,
@@ -461,8 +460,12 @@ def _sha_of(spec: str | Path) -> str | None:
         return None
     if p.is_file():
         return file_sha256(p)
-    ck = checkpoint_file(p)
-    return file_sha256(ck) if ck else None
+    from tactinsert.agents import policy_file  # lazy: torch only once a run is read
+
+    try:
+        return file_sha256(policy_file(p))
+    except FileNotFoundError:
+        return None
 
 
 def _evaluation_done(edir: Path, ecfg: EvalConfig, sha: str | None) -> bool:
