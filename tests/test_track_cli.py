@@ -1,4 +1,5 @@
-"""``tactinsert track`` on a folder made from the real GelSlim 3.0 frames and on a video."""
+"""``tactinsert track`` on a folder made from the real GelSlim 3.0 frames, on videos and on
+.npy arrays: its CSVs, the annotated video or PNGs, and its flags."""
 
 from __future__ import annotations
 
@@ -82,7 +83,24 @@ def real_folder(real_data_dir: Path, tmp_path: Path) -> Path:
     return folder
 
 
+def _decode(path: Path) -> list[np.ndarray]:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    assert cap.isOpened(), f"OpenCV cannot open {path}"
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    cap.release()
+    return frames
+
+
 def test_track_folder_of_real_frames(real_folder: Path, tmp_path: Path):
+    from tactinsert.tactile.annotation import STATE_BGR
+
     out = tmp_path / "out"
     assert main(["track", str(real_folder), "--out", str(out), "--no-progress"]) == 0
     markers = _rows(out / "markers.csv")
@@ -101,9 +119,47 @@ def test_track_folder_of_real_frames(real_folder: Path, tmp_path: Path):
     assert slip[1][1] == "0"  # no contact in the reference
     assert all(r[1] == "1" for r in slip[2:])  # the ball presses are contact
     assert (out / "displacement.png").stat().st_size > 1000
-    assert sorted(p.name for p in (out / "annotated").iterdir()) == [
-        f"frame_{k:05d}.png" for k in range(4)
-    ]
+    # The default annotated output: an MP4 that decodes to every frame, at the frames' size
+    # rounded up to even (427 x 320 -> 428 x 320), its banner in the state's colour.
+    assert not (out / "annotated").exists()
+    video = _decode(out / "annotated.mp4")
+    assert len(video) == 4
+    assert all(v.shape == (320, 428, 3) for v in video)
+    for k, img in enumerate(video):
+        state = "SLIP" if slip[1 + k][2] == "1" else ("contact" if slip[1 + k][1] == "1" else "")
+        # a banner pixel away from the text; lossy coding moves a colour by a few levels
+        got = img[2, 420].astype(int)
+        assert np.abs(got - np.array(STATE_BGR[state])).max() < 40, (k, state, got)
+
+
+def test_annotated_png_and_both(real_folder: Path, tmp_path: Path):
+    """--annotated png writes the PNG sequence (at the frames' own size) and no video;
+    --annotated both writes both; the PNGs equal the video's frames up to its lossy coding."""
+    import cv2
+
+    out = tmp_path / "png"
+    args = ["track", str(real_folder), "--no-progress", "--annotated"]
+    assert main([*args, "png", "--out", str(out)]) == 0
+    names = sorted(p.name for p in (out / "annotated").iterdir())
+    assert names == [f"frame_{k:05d}.png" for k in range(4)]
+    assert not (out / "annotated.mp4").exists()
+    pngs = [cv2.imread(str(out / "annotated" / n)) for n in names]
+    assert all(p.shape == (320, 427, 3) for p in pngs)
+    both = tmp_path / "both"
+    assert main([*args, "both", "--out", str(both)]) == 0
+    video = _decode(both / "annotated.mp4")
+    assert len(video) == 4 and len(list((both / "annotated").iterdir())) == 4
+    for png, v in zip(pngs, video, strict=True):
+        diff = np.abs(png.astype(int) - v[:, :427].astype(int))
+        assert diff.mean() < 8  # mp4v at OpenCV's default quality: a few grey levels
+
+
+def test_annotated_flags_conflict(real_folder: Path, tmp_path: Path, capsys):
+    args = ["track", str(real_folder), "--out", str(tmp_path / "o"), "--no-progress"]
+    assert main([*args, "--no-images", "--annotated", "mp4"]) == 2
+    assert "--no-images means --annotated none" in capsys.readouterr().err
+    assert main([*args, "--no-images", "--annotated", "none"]) == 0
+    assert main([*args, "--fps", "0"]) == 2
 
 
 def test_track_video_with_reference_index(real_data_dir: Path, tmp_path: Path):
@@ -178,10 +234,15 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
     reads = {"n": 0}
     seen: list[tuple[int, int]] = []
     read_image = frame_io.read_image
+    read_image_bgr = frame_io.read_image_bgr
 
     def counting_read(path):
         reads["n"] += 1
         return read_image(path)
+
+    def counting_read_bgr(path):
+        reads["n"] += 1
+        return read_image_bgr(path)
 
     track_chunk = tracking.TrackStream.track
 
@@ -190,10 +251,11 @@ def test_long_input_streams_in_chunks_like_one_shot(tmp_path: Path, monkeypatch)
         return track_chunk(self, fr)
 
     monkeypatch.setattr(frame_io, "read_image", counting_read)
+    monkeypatch.setattr(frame_io, "read_image_bgr", counting_read_bgr)
     monkeypatch.setattr(tracking.TrackStream, "track", spy)
     out = tmp_path / "out"
     args = ["track", str(tmp_path / "long"), "--out", str(out), "--chunk", str(chunk)]
-    assert main([*args, "--no-progress"]) == 0
+    assert main([*args, "--no-progress", "--annotated", "png"]) == 0
     assert [s for s, _ in seen] == [5, 5, 5, 5, 3]
     for i, (_, r) in enumerate(seen):
         assert r <= 1 + (i + 1) * chunk  # the reference, then chunk by chunk
@@ -219,7 +281,7 @@ def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     """A video tracked one frame at a time (``--chunk 1``, reference = the last frame, counted
     from the end) gives the rows of one-shot tracking of its decoded frames."""
 
-    from tactinsert.commands import track as track_cmd
+    from tactinsert.tactile.frames import FrameSource
     from tactinsert.tactile.tracking import MarkerTracker
 
     frames, _, _ = _synthetic_folder(tmp_path / "src", 6)
@@ -228,7 +290,7 @@ def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     for f in frames:
         writer.write(np.ascontiguousarray(f[:, :, ::-1]))
     writer.release()
-    source = track_cmd.FrameSource(video)
+    source = FrameSource(video)
     decoded = list(source)
     assert len(decoded) == 6 and source.total in (None, 6)
     out = tmp_path / "out"
@@ -239,3 +301,54 @@ def test_video_streams_in_chunks_like_one_shot(tmp_path: Path):
     assert _rows(out / "markers.csv")[1:] == _marker_rows(tracker.reference, whole)
     assert _rows(out / "slip.csv")[1:] == _slip_rows(whole)
     assert main([*args[:-2], "--chunk", "0"]) == 2
+
+
+def test_npy_input_gives_the_rows_of_its_frames(tmp_path: Path):
+    """A .npy array of frames (RGB, and the same frames gray) is tracked like the folder of
+    the same frames: the same rows, value for value (gray = 3 x the mean of r, g, b is the
+    tracker's intensity when r = g = b)."""
+    frames, moves, p0 = _synthetic_folder(tmp_path / "src", 8)
+    arr = np.stack(frames)
+    np.save(tmp_path / "rec.npy", arr)
+    out_f, out_n = tmp_path / "folder", tmp_path / "npy"
+    assert main(["track", str(tmp_path / "src"), "--out", str(out_f), "--no-images"]) == 0
+    assert main(["track", str(tmp_path / "rec.npy"), "--out", str(out_n), "--chunk", "3"]) == 0
+    assert _rows(out_n / "markers.csv") == _rows(out_f / "markers.csv")
+    assert _rows(out_n / "slip.csv") == _rows(out_f / "slip.csv")
+    _check_known_motion(_rows(out_n / "markers.csv")[1:], moves, p0)
+    assert len(_decode(out_n / "annotated.mp4")) == 8
+    gray = np.repeat(arr[..., :1], 3, axis=-1)  # r = g = b: the gray frame's intensity is 3 x it
+    np.save(tmp_path / "gray3.npy", gray)
+    np.save(tmp_path / "gray.npy", np.ascontiguousarray(gray[..., 0]))
+    out_g3, out_g = tmp_path / "g3", tmp_path / "g"
+    assert main(["track", str(tmp_path / "gray3.npy"), "--out", str(out_g3), "--no-images"]) == 0
+    assert main(["track", str(tmp_path / "gray.npy"), "--out", str(out_g)]) == 0
+    assert _rows(out_g / "markers.csv") == _rows(out_g3 / "markers.csv")
+    assert len(_decode(out_g / "annotated.mp4")) == 8
+
+
+def test_npy_input_errors(tmp_path: Path, capsys):
+    np.save(tmp_path / "f.npy", np.zeros((2, 10, 10, 3), np.float32))
+    assert main(["track", str(tmp_path / "f.npy"), "--out", str(tmp_path / "o")]) == 1
+    assert "expected frames (F, H, W, 3) or (F, H, W) uint8" in capsys.readouterr().err
+    (tmp_path / "bad.npy").write_bytes(b"not numpy")
+    assert main(["track", str(tmp_path / "bad.npy"), "--out", str(tmp_path / "o")]) == 1
+    assert "not a readable .npy array" in capsys.readouterr().err
+
+
+def test_tracking_is_the_same_in_bgr_and_rgb(real_data_dir: Path):
+    """The command hands the tracker frames in the order OpenCV decodes them (BGR): the
+    tracker's intensity is r + g + b, so both orders give the same results bit for bit."""
+    import cv2
+
+    from tactinsert.tactile.tracking import MarkerTracker
+
+    src = real_data_dir / "gelslim3"
+    bgr = [cv2.imread(str(src / n)) for n in ("ref.jpg", "sample_10.jpg", "sample_29.jpg")]
+    rgb = [np.ascontiguousarray(b[:, :, ::-1]) for b in bgr]
+    t_rgb = MarkerTracker.from_reference(rgb[0])
+    t_bgr = MarkerTracker.from_reference(bgr[0])
+    np.testing.assert_array_equal(t_rgb.reference.positions, t_bgr.reference.positions)
+    a, b = t_rgb.track(np.stack(rgb)), t_bgr.track(np.stack(bgr))
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.tracked, b.tracked)
