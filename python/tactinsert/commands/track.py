@@ -12,10 +12,12 @@ Writes into DIR:
                     the default); --annotated png writes annotated/frame_NNNNN.png instead,
                     both writes both, none neither (--no-images is short for none)
 
-Each frame's brightness is matched to the reference's, channel by channel, where it
-differs (auto-exposure, a reference taken at another exposure); frames that a gain cannot
-match are refused with the measured difference: more than twice as bright or dark, clipped
-(overexposed), or lit in another pattern (--lighting ignore tracks them as they are).
+Each frame's brightness is matched to the reference's where it differs: channel by channel
+(auto-exposure, a reference taken at another exposure), or by the ratio of the low-pass
+illuminations where the lighting pattern changed (a vignette or light the reference lacks).
+Frames that cannot be matched are refused with the measured difference: more than twice as
+bright or dark, clipped (overexposed), or lit in another pattern altogether (another set-up).
+--lighting ignore tracks the frames as they are.
 
 The recording streams through in chunks of --chunk frames (read, tracked, written), so a
 long video needs memory for one chunk only; the results equal those of tracking all frames
@@ -156,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         same_order = reference_frame
         if order == "bgr" and reference_frame.ndim == 3:
             same_order = np.ascontiguousarray(reference_frame[:, :, ::-1])
-        check = lighting.IlluminationCheck(same_order)
+        check = lighting.IlluminationCheck(same_order, ref.spacing)
     stream = tracker.stream()
     table = MarkerTable(ref)
     out.mkdir(parents=True, exist_ok=True)
