@@ -117,6 +117,7 @@ def stages(path: Path, out: Path) -> dict[str, float]:
     series = Series()
     for r in results:
         series.add(r)
+    plot(out / "plot.png", series)  # matplotlib's import, which a run pays once
     plot_s, _ = clock(lambda: plot(out / "plot.png", series))
 
     # The annotated video: drawing and encoding, per frame, on the first chunks.

@@ -22,15 +22,20 @@ multiplied by the ratio of the reference's low-pass illumination to its own.
 Uneven but constant lighting and vignetting, present in the reference as in the frames, need
 nothing here: the detector normalises each frame by its own coarse background.
 
-The statistics are taken on every ``STRIDE``-th pixel of every ``STRIDE``-th row.
+The statistics are taken on a sparse grid of pixels (``SAMPLE_ROWS``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-STRIDE = 8
-"""Pixel step of the statistics (every 8th pixel of every 8th row: 4,800 of a 640 x 480)."""
+SAMPLE_ROWS = 40
+"""The statistics sample about this many rows and as many columns per row's length (every
+12th pixel of every 12th row of a 640 x 480 frame: 2,160 samples; every 8th of a 427 x 320)."""
+
+
+def _stride(shape: tuple[int, ...]) -> int:
+    return max(1, min(shape[0], shape[1]) // SAMPLE_ROWS)
 GAIN_TOLERANCE = 0.03
 """Gains within 3 % of 1 are left as they are: the real GelSlim 3.0 presses change the
 median ratio to the reference by up to 2 % in a channel (contact shading, not exposure)."""
@@ -67,7 +72,8 @@ def _stats(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per frame of ``frames`` (n, H, W[, C]) uint8: channel means (n, C), the fraction of
     sampled pixels clipped in any channel (n,), and block backgrounds (``BACKGROUND_QUANTILE``) of the channel sum
     (n, BLOCKS, BLOCKS)."""
-    s = frames[:, ::STRIDE, ::STRIDE]
+    st = _stride(frames.shape[1:])
+    s = frames[:, ::st, ::st]
     if s.ndim == 3:
         s = s[..., None]
     f = s.astype(np.float32)
@@ -96,7 +102,9 @@ class IlluminationCheck:
         self.means = means[0]
         self.clipped = float(clipped[0])
         self.blocks = blocks[0]
-        self._sample = np.asarray(reference)[::STRIDE, ::STRIDE].astype(np.float32)
+        self._stride = _stride(np.shape(reference))
+        st = self._stride
+        self._sample = np.asarray(reference)[::st, ::st].astype(np.float32)
         if self._sample.ndim == 2:
             self._sample = self._sample[..., None]
         self.sigma = LOWPASS_SIGMA * float(spacing) / LOWPASS_STEP
@@ -156,7 +164,7 @@ class IlluminationCheck:
         return np.clip(np.rint(frame * ratio), 0, 255).astype(np.uint8)
 
     def _median_ratio(self, frame: np.ndarray) -> np.ndarray:
-        s = frame[::STRIDE, ::STRIDE].astype(np.float32)
+        s = frame[:: self._stride, :: self._stride].astype(np.float32)
         if s.ndim == 2:
             s = s[..., None]
         ok = self._sample > LIT
