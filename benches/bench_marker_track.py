@@ -1,6 +1,7 @@
 """Benchmark of marker_track against a baseline written the way the published GelSlim code
 does it (cv2.SimpleBlobDetector on a difference-of-Gaussians image, nearest-neighbour matching
-to the reference), in one process on the same synthetic 640x480 frames with known marker
+to the reference) and against a grid-matching one (benches/grid_match_baseline.py: gsrobotics'
+detection, GelSight find_marker's matching; its speed and errors only), in one process on the same synthetic 640x480 frames with known marker
 positions. Everything runs on one core (RAYON_NUM_THREADS=1, cv2.setNumThreads(1)).
 
     .venv/bin/python benches/bench_marker_track.py [--repeats N]
@@ -21,6 +22,7 @@ import time
 
 import cv2
 import numpy as np
+from grid_match_baseline import GridMatchTracker
 
 from tactinsert import _native
 from tactinsert.tactile.tracking import MarkerTracker, track_acquisition
@@ -190,6 +192,19 @@ def main() -> None:
     bpos_s, bfound_s = run_base(shear_frames)
     theirs_shear = errors(base.reference, p0, shear_truth, bpos_s, bfound_s)
 
+    # The grid-matching baseline (gsrobotics detection, find_marker matching).
+    grid = GridMatchTracker(reference)
+
+    def run_grid(fr: np.ndarray):
+        out = [grid.track(f) for f in fr]
+        return [o[0] for o in out], np.stack([o[1] for o in out])
+
+    grid_s, _, grid_cpu = timed(lambda: run_grid(frames), max(2, args.repeats // 5))
+    gpos, gfound = run_grid(frames)
+    grid_err = errors(grid.positions, p0, truth, gpos, gfound)
+    gpos_s, gfound_s = run_grid(shear_frames)
+    grid_shear = errors(grid.positions, p0, shear_truth, gpos_s, gfound_s)
+
     fps = 30 / track_s
     base_fps = 30 / base_s
     rows = [
@@ -210,6 +225,15 @@ def main() -> None:
             f"{theirs_shear['mean']:.4f} / {theirs_shear['swapped']:.3f}",
         ),
         ("lost in view: ours / baseline", f"{ours['lost']:.4f} / {theirs['lost']:.4f}"),
+        ("grid-matching baseline track (frames/s, CPU)", f"{30 / grid_cpu:.1f}"),
+        (
+            "grid-matching baseline: mean / max err (px), lost",
+            f"{grid_err['mean']:.4f} / {grid_err['max']:.3f}, {grid_err['lost']:.4f}",
+        ),
+        (
+            "0.8-spacing shear: grid baseline mean err / swapped",
+            f"{grid_shear['mean']:.4f} / {grid_shear['swapped']:.3f}",
+        ),
         ("CPU time: detect (ms)", f"{detect_cpu * 1e3:.3f}"),
         ("CPU time: track (frames/s per core)", f"{30 / track_cpu:.0f}"),
         ("CPU time: acquisition 30 x 2 (ms)", f"{acq_cpu * 1e3:.2f}"),
@@ -244,6 +268,12 @@ def main() -> None:
                 "cpu_acquisition_ms": round(acq_cpu * 1e3, 3),
                 "cpu_baseline_track_fps": round(30 / base_cpu, 2),
                 "cpu_speedup_vs_baseline": round(base_cpu / track_cpu, 1),
+                "cpu_grid_baseline_track_fps": round(30 / grid_cpu, 2),
+                "grid_baseline_mean_err_px": round(grid_err["mean"], 4),
+                "grid_baseline_max_err_px": round(grid_err["max"], 4),
+                "grid_baseline_lost": round(grid_err["lost"], 4),
+                "grid_baseline_shear_mean_err_px": round(grid_shear["mean"], 4),
+                "grid_baseline_shear_swapped_fraction": round(grid_shear["swapped"], 4),
                 "load_average_1min": round(os.getloadavg()[0], 2),
             }
         )

@@ -8,8 +8,9 @@ translation and press growing over the frames, as benches/bench_marker_track.py)
 a .npy array, an MP4 video (mp4v), and folders of PNG and JPEG images. For each kind the command
 runs in this process (``tactinsert.cli.main``, ``--annotated none``) and its CPU time gives
 frames per second; the fixed costs of a run (the reference, the plot) are measured apart, so that
-``*_steady_fps`` is what a long recording gets. The stages (decode, track, CSV) are timed on
-their own on the .npy and MP4 inputs, and the annotated video's cost (drawing, encoding) per
+``*_steady_fps`` is what a long recording gets. The stages (decode, lighting check, track, CSV) are
+timed on their own on the .npy and MP4 inputs (decoding a .npy is lazy: its pages are read
+where the next stage first touches them), and the annotated video's cost (drawing, encoding) per
 frame. Times are CPU seconds of this process (time.process_time): on a shared machine that is
 what the work costs one core; wall time is printed beside. The last line is one JSON object.
 """
@@ -35,6 +36,7 @@ from tactinsert import _native
 from tactinsert.cli import main as cli_main
 from tactinsert.tactile import annotation
 from tactinsert.tactile.frames import FrameSource, to_bgr
+from tactinsert.tactile.lighting import IlluminationCheck
 from tactinsert.tactile.track_csv import MarkerTable, slip_rows
 from tactinsert.tactile.track_plot import Series, plot
 from tactinsert.tactile.tracking import MarkerTracker
@@ -102,6 +104,11 @@ def stages(path: Path, out: Path) -> dict[str, float]:
     ref_frame = src.frame(0)
     tracker: list[MarkerTracker] = []
     ref_s, _ = clock(lambda: tracker.append(MarkerTracker.from_reference(ref_frame)))
+    check = IlluminationCheck(
+        ref_frame if src.channel_order != "bgr" else ref_frame[:, :, ::-1],
+        tracker[0].reference.spacing,
+    )
+    light_s, _ = clock(lambda: [check(c) for c in chunks])
     stream = tracker[0].stream()
     results = []
     trk, _ = clock(lambda: results.extend(stream.track(c) for c in chunks))
@@ -150,6 +157,7 @@ def stages(path: Path, out: Path) -> dict[str, float]:
         "decode_ms": 1e3 * dec / n,
         "track_ms": 1e3 * trk / n,
         "csv_ms": 1e3 * csv_s / n,
+        "lighting_ms": 1e3 * light_s / n,
         "reference_s": ref_s,
         "plot_s": plot_s,
         "annotate_ms": 1e3 * draw_s / len(imgs),
@@ -189,7 +197,8 @@ def main() -> None:
         )
     for kind, s in st.items():
         print(
-            f"{kind:<5} stages, CPU ms/frame: decode {s['decode_ms']:.3f}, track "
+            f"{kind:<5} stages, CPU ms/frame: decode {s['decode_ms']:.3f}, lighting "
+            f"{s['lighting_ms']:.3f}, track "
             f"{s['track_ms']:.3f}, CSV {s['csv_ms']:.3f}; annotated video: draw "
             f"{s['annotate_ms']:.3f} + encode {s['encode_ms']:.3f}"
         )
@@ -203,7 +212,7 @@ def main() -> None:
         "annotate_ms_per_frame": round(s["annotate_ms"], 3),
         "encode_ms_per_frame": round(s["encode_ms"], 3),
         "breakdown_ms_per_frame": {
-            kind: {k: round(v[k], 4) for k in ("decode_ms", "track_ms", "csv_ms")}
+            kind: {k: round(v[k], 4) for k in ("decode_ms", "lighting_ms", "track_ms", "csv_ms")}
             for kind, v in st.items()
         },
         "fixed_s": {"reference": round(s["reference_s"], 4), "plot": round(s["plot_s"], 3)},
