@@ -22,8 +22,8 @@ import time
 
 import cv2
 import numpy as np
-from grid_match_baseline import GridMatchTracker
 
+from grid_match_baseline import GridMatchTracker
 from tactinsert import _native
 from tactinsert.tactile.tracking import MarkerTracker, track_acquisition
 

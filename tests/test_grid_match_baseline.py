@@ -13,7 +13,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
 
 from grid_match_baseline import GridMatchTracker, detect, fit_grid  # noqa: E402
-
 from tactinsert import _native  # noqa: E402
 
 

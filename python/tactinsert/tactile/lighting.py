@@ -36,6 +36,8 @@ SAMPLE_ROWS = 40
 
 def _stride(shape: tuple[int, ...]) -> int:
     return max(1, min(shape[0], shape[1]) // SAMPLE_ROWS)
+
+
 GAIN_TOLERANCE = 0.03
 """Gains within 3 % of 1 are left as they are: the real GelSlim 3.0 presses change the
 median ratio to the reference by up to 2 % in a channel (contact shading, not exposure)."""
