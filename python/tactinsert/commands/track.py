@@ -177,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
         ):
             fm.write(header_line(MARKERS_HEADER).encode())
             fs.write(header_line(SLIP_HEADER).encode())
-            for frames in source.chunks(args.chunk):
+            # Each chunk is tracked, written and drawn before the next is read: one buffer.
+            for frames in source.chunks(args.chunk, reuse=True):
                 if frames.shape[1:3] != shape[:2]:
                     raise ValueError(
                         f"frame {n} is {frames.shape[2]} x {frames.shape[1]}, the reference "

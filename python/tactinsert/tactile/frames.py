@@ -121,9 +121,11 @@ class FrameSource:
         for chunk in self.chunks(1):
             yield to_rgb(chunk[0], self.channel_order)
 
-    def chunks(self, size: int) -> Iterator[np.ndarray]:
+    def chunks(self, size: int, reuse: bool = False) -> Iterator[np.ndarray]:
         """Arrays (n, H, W, 3) or (n, H, W) uint8 of ``size`` consecutive frames (the last may
-        be shorter) in ``channel_order``; each array is new (the caller may keep it)."""
+        be shorter) in ``channel_order``. Each array is new (the caller may keep it), unless
+        ``reuse``: then a video's frames are decoded into one buffer, refilled for the next
+        chunk (which saves allocating and faulting in a chunk's memory each time)."""
         import cv2
 
         if self.array is not None:
@@ -154,7 +156,7 @@ class FrameSource:
                 n += 1
                 if j == size:
                     yield buf
-                    buf, j = np.empty_like(buf), 0
+                    buf, j = (buf if reuse else np.empty_like(buf)), 0
             if buf is not None and j:
                 yield buf[:j]
             if n == 0:
