@@ -21,6 +21,23 @@ STATE_BGR = {"": (90, 90, 90), "contact": (0, 165, 255), "SLIP": (0, 0, 255)}
 """Banner colours of the three states (none, contact, slip)."""
 
 
+TIP_LENGTH = 0.3
+"""Arrow head length as a fraction of the arrow's (cv2.arrowedLine's tipLength)."""
+
+
+def _arrow_heads(a: np.ndarray, b: np.ndarray, tip: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two barb ends (M, 2) int32 of arrows from ``a`` to ``b`` (M, 2), as cv2.arrowedLine
+    draws them: ``tip`` x the arrow's length from the point, 45 degrees to each side."""
+    d = (a - b).astype(np.float64)
+    size = np.hypot(d[:, 0], d[:, 1]) * tip
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    out = []
+    for turn in (np.pi / 4, -np.pi / 4):
+        p = b + size[:, None] * np.stack([np.cos(ang + turn), np.sin(ang + turn)], axis=1)
+        out.append(np.rint(p).astype(np.int32))
+    return out[0], out[1]
+
+
 def state_of(result: Any, k: int) -> str:
     """``"SLIP"``, ``"contact"`` or ``""``: the decision of frame ``k`` of ``result``."""
     if result.slip[k]:
@@ -49,17 +66,13 @@ def annotate(
     tracked = np.asarray(result.tracked[k], dtype=bool)
     a = np.rint(ref).astype(np.int32)
     b = np.rint(ref + scale * disp).astype(np.int32)
-    for i in range(len(ref)):
-        color = TRACKED_BGR if tracked[i] else LOST_BGR
-        cv2.arrowedLine(
-            img,
-            (int(a[i, 0]), int(a[i, 1])),
-            (int(b[i, 0]), int(b[i, 1])),
-            color,
-            1,
-            cv2.LINE_AA,
-            tipLength=0.3,
-        )
+    heads = _arrow_heads(a, b, TIP_LENGTH)
+    for sel, color in ((tracked, TRACKED_BGR), (~tracked, LOST_BGR)):
+        if sel.any():
+            shafts = np.stack([a[sel], b[sel]], axis=1)
+            tips = np.stack([heads[0][sel], b[sel], heads[1][sel]], axis=1)
+            cv2.polylines(img, list(shafts), False, color, 1, cv2.LINE_AA)
+            cv2.polylines(img, list(tips), False, color, 1, cv2.LINE_AA)
     state = state_of(result, k)
     color = STATE_BGR[state]
     h, w = img.shape[:2]
