@@ -25,9 +25,10 @@ $(VENV)/.stamp-venv:
 
 setup: $(VENV)/.stamp-venv
 
-# Release build of tactinsert._native, installed in .venv with the runtime and test dependencies.
+# Release build of tactinsert._native, installed in .venv with the runtime and test dependencies
+# and the ray extra (its tests run in make test).
 build: setup
-	$(VENV)/bin/maturin develop --release --extras test
+	$(VENV)/bin/maturin develop --release --extras test,ray
 	$(PY) -c "import tactinsert._native"
 
 rust-lint:

@@ -37,6 +37,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tactinsert.commands.calibrate",
     "tactinsert.commands.evaluate",
     "tactinsert.commands.reproduce",
+    "tactinsert.commands.sweep",
     "tactinsert.commands.bench",
 )
 

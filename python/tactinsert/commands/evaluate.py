@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from tactinsert import paper
-from tactinsert.commands import _args, _overrides
+from tactinsert.commands import _args, _executor, _overrides
 from tactinsert.commands._args import UsageError
 
 OBJECT_GROUPS = {
@@ -88,6 +88,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="processes running trials in parallel (1 torch and 1 native thread each); the "
         "table is the same for any N (default 1; at most the number of cores)",
     )
+    _executor.add_executor_flags(p)
     p.add_argument(
         "--yaw-sweep-deg",
         type=_args.real(0.0),
@@ -293,6 +294,7 @@ def run(args: argparse.Namespace) -> int:
     from tactinsert.evaluation.runner import evaluate, load_any
     from tactinsert.evaluation.tables import markdown_table
 
+    _executor.check_flags(args)
     searched = args.yaw_sweep_deg is not None or args.xy_bound is not None
     sweep_deg, bound_mm = args.yaw_sweep_deg or 0.0, args.xy_bound or 0.0
     suffix = f"_sweep{sweep_deg:g}_bound{bound_mm:g}" if searched else ""
@@ -324,15 +326,21 @@ def run(args: argparse.Namespace) -> int:
         policy = WithSearch(policy, sweep_deg, bound_mm)
         name += search_label(sweep_deg, bound_mm)
         source.update(yaw_sweep_deg=sweep_deg, xy_bound_mm=bound_mm, search="given")
-    res = evaluate(
-        policy,
-        cfg,
-        name=name,
-        progress=not args.no_progress,
-        source=source,
-        workers=args.workers,
-        journal=out / TRIALS_JOURNAL,
-    )
+    executor = _executor.executor_from(args) if args.ray is not None else None
+    try:
+        res = evaluate(
+            policy,
+            cfg,
+            name=name,
+            progress=not args.no_progress,
+            source=source,
+            workers=args.workers,
+            journal=out / TRIALS_JOURNAL,
+            executor=executor,
+        )
+    finally:
+        if executor is not None:
+            executor.close()
     paths = res.write(out)
     print(markdown_table([res], with_paper=True))
     print(f"wall time {res.wall_s:.1f} s")

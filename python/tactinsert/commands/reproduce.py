@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from tactinsert import paper
-from tactinsert.commands import _args
+from tactinsert.commands import _args, _executor
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Train RL*, SL, RL without curriculum, RL RGB and RL F/T, evaluate each on the eight "
             "objects with the paper's protocol and write our Table I beside the paper's, with "
             "plots. Rerunning with the same --out resumes: finished steps are skipped and an "
-            "interrupted training continues from its checkpoint. --quick is the make-demo job: "
+            "interrupted training continues from its checkpoint. With --ray every training runs "
+            "at once as a Ray task and each evaluation as its training ends. --quick is the "
+            "make-demo job: "
             "RL* on a reduced budget against its untrained bootstrap on the training objects."
         ),
     )
@@ -48,6 +50,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="evaluate each policy in one background process while the next one trains "
         "(default on; the trainer leaves a core idle during its updates)",
     )
+    _executor.add_executor_flags(p)
+    p.add_argument(
+        "--gpus-per-trial",
+        type=_args.real(0.0),
+        default=0.0,
+        help="with --ray, GPUs per training (0: CPU); its networks train on the GPU",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -58,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from tactinsert import atomic_io
     from tactinsert.reproduction.pipeline import STATE_FILE, ReproduceConfig, reproduce
 
+    _executor.check_flags(args)
     if args.quick:
         cfg = ReproduceConfig.quick_preset(out=args.out, seed=args.seed)
     else:
@@ -72,8 +82,16 @@ def run(args: argparse.Namespace) -> int:
     cfg.workers = args.workers
     cfg.overlap = args.overlap
     cfg.progress = not args.no_progress
+    if args.gpus_per_trial and args.ray is None:
+        raise _args.UsageError("--gpus-per-trial: trainings ask Ray for GPUs; add --ray")
+    cfg.gpus_per_training = args.gpus_per_trial
     t0 = time.perf_counter()
-    res = reproduce(cfg)
+    executor = _executor.executor_from(args) if args.ray is not None else None
+    try:
+        res = reproduce(cfg, executor=executor)
+    finally:
+        if executor is not None:
+            executor.close()
     print()
     print(res.table_md)
     if res.margin is not None:

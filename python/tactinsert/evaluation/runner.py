@@ -11,14 +11,11 @@ import dataclasses
 import hashlib
 import json
 import math
-import multiprocessing as mp
-import os
-import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +24,9 @@ from tactinsert.envs.fake import FakeInsertionEnv
 from tactinsert.envs.reward import RewardConfig
 from tactinsert.evaluation.protocol import INSERTED_START, EvalConfig, TrialPlan, sample_trials
 from tactinsert.evaluation.results import EvalResult, ObjectResult, TrialJournal, TrialRecord
+
+if TYPE_CHECKING:  # annotations only: the executor is imported where a parallel run needs it
+    from tactinsert.execution.backends import Executor
 
 # --------------------------------------------------------------------------- the loop
 EnvFactory = Callable[[str, EvalConfig], Any]
@@ -165,6 +165,7 @@ def evaluate(
     cancel: Any = None,
     journal: str | Path | None = None,
     replace_other: bool = False,
+    executor: Executor | None = None,
 ) -> EvalResult:
     """Evaluate ``policy`` under the protocol; the env comes from ``env_factory(obs_mode, cfg)``.
 
@@ -175,10 +176,12 @@ def evaluate(
     the env's native threads (measured: a small actor's act() 46 ms with 2 threads under load,
     0.7 ms with 1).
 
-    ``workers`` > 1: the trials run in that many processes (spawn context; each with one torch
-    thread and ``RAYON_NUM_THREADS=1``, its own env, and a copy of the policy, which must
-    pickle, as must ``env_factory``), in chunks of ``chunk`` trials (0: about 4 chunks per
-    worker and object). Every trial is a function of its own seeds and initial error (common
+    ``workers`` > 1: the trials run in that many processes (``execution.ProcessExecutor``:
+    spawn context; each with one torch thread and ``RAYON_NUM_THREADS=1``, its own env, and a
+    copy of the policy, which must pickle, as must ``env_factory``), in chunks of ``chunk``
+    trials (0: about 4 chunks per worker and object). ``executor``: run the chunks there
+    instead (``tactinsert.execution``: a Ray executor spreads them over a cluster; each chunk
+    asks for one CPU). Every trial is a function of its own seeds and initial error (common
     random numbers), so the table is the same for any number of workers
     (``tests/test_evaluation.py``). ``isolate``: use the worker processes even for one worker
     (``reproduce`` runs an evaluation beside a training that way, without sharing its GIL).
@@ -212,10 +215,17 @@ def evaluate(
     try:
         if not any(idx for _, idx in todo):
             records: list[TrialRecord] = []
-        elif workers > 1 or isolate:
+        elif executor is not None:
             records = _evaluate_parallel(
-                policy, pname, todo, cfg, obs_mode, factory, workers, chunk, bar, cancel, log
+                policy, pname, todo, cfg, obs_mode, factory, executor, chunk, bar, cancel, log
             )
+        elif workers > 1 or isolate:
+            from tactinsert.execution.backends import ProcessExecutor
+
+            with ProcessExecutor(workers) as pool:
+                records = _evaluate_parallel(
+                    policy, pname, todo, cfg, obs_mode, factory, pool, chunk, bar, cancel, log
+                )
         else:
             records = _evaluate_serial(
                 policy, pname, todo, cfg, obs_mode, factory, torch_threads, bar, log
@@ -298,24 +308,58 @@ def _evaluate_serial(
     return records
 
 
-# Per-process state of an evaluation worker (set by _worker_init).
-_WORKER: dict[str, Any] = {}
+# The env of the last evaluation chunk this process ran, by what made it: the chunks of one
+# evaluation that land on the same worker process (pool or Ray) build their env once.
+_CHUNK_ENV: dict[str, Any] = {}
 
 
-def _worker_init(policy: Any, pname: str, cfg: EvalConfig, obs_mode: str, factory: Any) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    # One thread per worker: the native pool starts on first use, torch is loaded by now if the
-    # policy needs it (unpickling it imported torch); OMP_NUM_THREADS covers a later import.
-    os.environ["RAYON_NUM_THREADS"] = "1"
-    os.environ["OMP_NUM_THREADS"] = "1"
+def _chunk_env(factory: EnvFactory, obs_mode: str, cfg: EvalConfig) -> Any:
+    key = (getattr(factory, "__module__", ""), getattr(factory, "__qualname__", ""), obs_mode, cfg)
+    if _CHUNK_ENV.get("key") == key:
+        return _CHUNK_ENV["env"]
+    old = _CHUNK_ENV.pop("env", None)
+    close = getattr(old, "close", None)
+    if callable(close):
+        close()
+    _CHUNK_ENV.clear()
+    env = factory(obs_mode, cfg)
+    try:
+        hash(key)
+        _CHUNK_ENV.update(key=key, env=env)
+    except TypeError:  # a config that does not hash (an unhashable env option): no cache
+        pass
+    return env
+
+
+def run_chunk(
+    policy: Any,
+    pname: str,
+    cfg: EvalConfig,
+    obs_mode: str,
+    factory: EnvFactory,
+    plan: TrialPlan,
+    indices: list[int],
+) -> list[TrialRecord]:
+    """Run the trials ``indices`` of ``plan`` (one object) and return their records: the task
+    an executor runs for a chunk of an evaluation (one torch thread; the env is reused across
+    the chunks of one evaluation in a process). Every trial is a function of its own seeds and
+    initial error, so a chunk gives the same records wherever and in whatever order it runs."""
     _limit_torch_threads(1)
-    _WORKER.update(policy=policy, pname=pname, cfg=cfg, env=factory(obs_mode, cfg))
+    env = _chunk_env(factory, obs_mode, cfg)
+    return list(_run_trials(env, policy, pname, plan, indices, cfg))
 
 
-def _worker_run(task: tuple[TrialPlan, list[int]]) -> list[TrialRecord]:
-    plan, indices = task
-    w = _WORKER
-    return list(_run_trials(w["env"], w["policy"], w["pname"], plan, indices, w["cfg"]))
+def chunk_tasks(
+    todo: Todo, trials: int, slots: int, chunk: int = 0
+) -> list[tuple[TrialPlan, list[int]]]:
+    """The chunks of what remains to run: ``chunk`` trials each (0: about 4 chunks per slot
+    and object of ``trials`` trials), never across objects."""
+    size = chunk if chunk > 0 else max(1, math.ceil(trials / (4 * slots)))
+    return [
+        (plan, indices[i : i + size])
+        for plan, indices in todo
+        for i in range(0, len(indices), size)
+    ]
 
 
 def _evaluate_parallel(
@@ -325,56 +369,45 @@ def _evaluate_parallel(
     cfg: EvalConfig,
     obs_mode: str,
     factory: EnvFactory,
-    workers: int,
+    executor: Executor,
     chunk: int,
     bar: Any,
     cancel: Any = None,
     log: TrialJournal | None = None,
 ) -> list[TrialRecord]:
-    size = chunk if chunk > 0 else max(1, math.ceil(cfg.trials / (4 * workers)))
-    tasks = [
-        (plan, indices[i : i + size])
-        for plan, indices in todo
-        for i in range(0, len(indices), size)
+    from tactinsert.execution.backends import Resources, as_completed
+
+    tasks = chunk_tasks(todo, cfg.trials, executor.slots, chunk)
+    shared = executor.share(policy)
+    one_cpu = Resources(cpus=1.0)
+    futures = [
+        executor.submit(
+            run_chunk,
+            shared,
+            pname,
+            cfg,
+            obs_mode,
+            factory,
+            plan,
+            indices,
+            resources=one_cpu,
+            name=f"eval {pname} {plan.object} {indices[0]}-{indices[-1]}",
+        )
+        for plan, indices in tasks
     ]
     records: list[TrialRecord] = []
-    ctx = mp.get_context("spawn")
-    # The children inherit these at start-up (one native and one OpenMP thread each); the
-    # parent's own thread pools are untouched, and its environment is restored.
-    keys = ("RAYON_NUM_THREADS", "OMP_NUM_THREADS")
-    before = {k: os.environ.get(k) for k in keys}
-    os.environ.update(dict.fromkeys(keys, "1"))
     try:
-        pool = ctx.Pool(
-            min(workers, len(tasks)),
-            initializer=_worker_init,
-            initargs=(policy, pname, cfg, obs_mode, factory),
-        )
-    finally:
-        for k, v in before.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    with pool:  # leaving it (normally or by an exception) terminates the workers
-        results = pool.imap_unordered(_worker_run, tasks)
-        while True:
-            try:
-                recs = results.next(timeout=0.5)
-            except StopIteration:
-                break
-            except mp.TimeoutError:
-                if cancel is not None and cancel.is_set():
-                    raise KeyboardInterrupt("evaluation cancelled") from None
-                continue
+        for fut in as_completed(executor, futures, cancel):
+            recs = fut.result()
             if log is not None:
-                log.add(recs)
+                log.add(recs)  # each chunk is journaled as it arrives
             records.extend(recs)
             bar.update(len(recs))
             done = sum(r.success for r in records)
             bar.set_postfix_str(f"{100.0 * done / len(records):.1f}%", refresh=False)
-        pool.close()
-        pool.join()
+    except BaseException:
+        executor.cancel(futures)
+        raise
     return records
 
 

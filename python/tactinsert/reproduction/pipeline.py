@@ -108,6 +108,8 @@ class ReproduceConfig:
     # mostly idle for ~60 % of its time; the evaluation fills it. Wall time only, as ``workers``.
     # Needs a picklable policy and env factory (spawn).
     overlap: bool = False
+    # GPUs per training where an executor runs them (``reproduce(executor=...)``; 0: CPU).
+    gpus_per_training: float = 0.0
 
     @classmethod
     def quick_preset(cls, out: Path | None = None, seed: int = 0) -> ReproduceConfig:
@@ -131,7 +133,16 @@ class ReproduceConfig:
         evaluation. Which rows are produced (policies, scripted, bootstrap) may change between
         invocations, so a reproduction can be grown row by row into the same folder."""
         d = asdict(self)
-        for k in ("out", "progress", "policies", "scripted", "bootstrap", "workers", "overlap"):
+        for k in (
+            "out",
+            "progress",
+            "policies",
+            "scripted",
+            "bootstrap",
+            "workers",
+            "overlap",
+            "gpus_per_training",
+        ):
             d.pop(k)
         d["objects"] = list(self.objects)
         # The simulator's defaults decide every number: a folder made with other physics (e.g.
@@ -270,8 +281,24 @@ def reproduce(
     env_factory: EnvFactory | None = None,
     make_plots: bool = True,
     log: Callable[[str], None] = print,
+    executor: Any = None,
 ) -> ReproduceOutput:
-    """Train (or resume), evaluate, tabulate and plot; see the module docstring."""
+    """Train (or resume), evaluate, tabulate and plot; see the module docstring. ``executor``
+    (``tactinsert.execution``): run every training and evaluation chunk there instead, all
+    trainings at once and each evaluation as its training ends
+    (``tactinsert.reproduction.distributed``); ``train_fn`` must then pickle."""
+    if executor is not None:
+        from tactinsert.reproduction.distributed import reproduce_on
+
+        return reproduce_on(
+            executor,
+            cfg,
+            train_fn=train_fn,
+            load_fn=load_fn,
+            env_factory=env_factory,
+            make_plots=make_plots,
+            log=log,
+        )
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     state = State(out / STATE_FILE, cfg.settings())
@@ -410,6 +437,19 @@ def reproduce(
         if executor is not None:
             executor.shutdown(wait=True, cancel_futures=True)
 
+    return finish(cfg, state, runs, results, make_plots)
+
+
+def finish(
+    cfg: ReproduceConfig,
+    state: State,
+    runs: dict[str, Path],
+    results: list[EvalResult],
+    make_plots: bool = True,
+) -> ReproduceOutput:
+    """Write Table I (Markdown, CSV, JSON) and the plots of the evaluated ``results`` of the
+    trained ``runs``; the end of every reproduction, whatever ran its steps."""
+    out = Path(cfg.out)
     table_md = comparison_markdown(results, cfg, runs, wall_line(state))
     paths: dict[str, Path] = {}
     paths["table_md"] = out / "table_i.md"

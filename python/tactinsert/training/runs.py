@@ -23,12 +23,14 @@ def train(
     budget: int | None = None,
     resume: bool = False,
     progress: bool = True,
+    on_episode: Any = None,
 ) -> Path:
     """Train a policy into the run folder ``out`` and return it.
 
     ``config``: a TrainConfig or a named config. ``seed``/``budget`` override the config's.
     ``resume``: continue from ``out/checkpoint.pt`` (its config wins; ``budget`` may raise the
-    total), exactly where it stopped.
+    total), exactly where it stopped. ``on_episode(row, recent)``: called after each RL
+    episode (``Trainer.on_episode``).
     """
     out = Path(out)
     ck = None
@@ -52,6 +54,7 @@ def train(
     threads_before = torch.get_num_threads()
     capacity = 0 if ck is None else replay_capacity(ck)
     trainer = Trainer(cfg, out, progress=progress, replay_capacity=capacity)
+    trainer.on_episode = on_episode
     if ck is not None:
         trainer.load(ck)
         if trainer.attempts_total < cfg.budget and not trainer.curriculum.done:

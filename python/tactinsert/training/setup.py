@@ -50,6 +50,31 @@ def make_env(cfg: TrainConfig, env_name: str) -> Any:
     raise ValueError(f"env.backend: expected 'sim' or 'fake', got {e.backend!r}")
 
 
+def resolve_device(name: str) -> Any:
+    """The torch device of ``run.device``: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (the first
+    GPU torch sees, else the CPU). A GPU that torch does not see is a ValueError naming
+    ``run.device`` (found before any work). Under Ray, a task that asked for a GPU sees only its
+    own as ``cuda:0`` (Ray sets ``CUDA_VISIBLE_DEVICES``)."""
+    import torch
+
+    text = str(name).strip().lower()
+    if text == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(text)
+    except RuntimeError:
+        raise ValueError(f"run.device: expected cpu, cuda, cuda:N or auto, got {name!r}") from None
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0 or (dev.index is not None and dev.index >= n):
+            raise ValueError(
+                f"run.device: {name!r} asked for, but torch sees {n} GPU(s); use cpu or auto"
+            )
+    elif dev.type != "cpu":
+        raise ValueError(f"run.device: expected cpu, cuda, cuda:N or auto, got {name!r}")
+    return dev
+
+
 def action_scale_of(env: Any) -> np.ndarray:
     """The env's ACTION_SCALE: action 1.0 in (x m, y m, theta rad)."""
     scale = getattr(env.unwrapped, "ACTION_SCALE", ACTION_SCALE)

@@ -32,7 +32,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -66,6 +66,7 @@ from tactinsert.training.setup import (
     actor_spec_for,
     episode_seed,
     make_env,
+    resolve_device,
 )
 
 
@@ -118,7 +119,7 @@ class Trainer:
         self.progress = progress
         if cfg.run.torch_threads > 0:
             torch.set_num_threads(cfg.run.torch_threads)
-        self.device = torch.device(cfg.run.device)
+        self.device = resolve_device(cfg.run.device)  # the networks and updates run there
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -153,6 +154,9 @@ class Trainer:
         self.writer: Any = None
         self.stop = _StopFlag()
         self._last_save = time.perf_counter()
+        # Called after each RL episode with its metrics row and the curriculum window's rows
+        # (a sweep reports them to Ray Tune as the training goes); None: nothing is called.
+        self.on_episode: Callable[[dict, Sequence[dict]], None] | None = None
 
     # -- helpers -------------------------------------------------------------------------------
     def state_of(self, info: dict) -> np.ndarray:
@@ -467,6 +471,8 @@ class Trainer:
 
     def _log(self, row: dict, recent: deque) -> None:
         self._write_metrics()
+        if self.on_episode is not None:
+            self.on_episode(row, recent)
         if self.writer is None:
             return
         step = row["attempts_total"]
