@@ -4,14 +4,18 @@ cluster of one, then two, worker nodes of one CPU each started on this machine.
 
 Per backend: its start-up (the pool's processes start with their first tasks, so its start-up
 is inside the trainings' wall time), the wall time of the 4 trainings and of the evaluation,
-and the overhead per task: (wall - ideal) / tasks, where ideal is the serial run's task times
-packed on the backend's slots (the longest-first bound max(sum / slots, longest)). The
+and two costs per task: the executor's own, (start-up + wall - packed) / tasks, where packed is
+the backend's own task times (each measured inside its task) packed on its slots (the bound
+max(sum / slots, longest)); and the contention, (sum of its task times - sum of the serial
+ones) / tasks: what a task loses to the others running beside it on the same cores (on a
+machine with a core per task, none). The
 trainings are the demo-sized RL* (``rl_star_quick``) on the fake env with a small budget, so
 they are short and their overhead shows; as a share of a real training the overhead per task is
 divided by the RL* training time of ``--real-training-s`` (18 min on the project's 2-core
 machine). Prints a table and, as its last line, one JSON object.
 
     .venv/bin/python benches/bench_executor.py [--budget 200] [--trials 20] [--slots 2] [--nodes]
+        [--startup-only]
 """
 
 from __future__ import annotations
@@ -54,6 +58,38 @@ def timed_task(fn, *args):
     t0 = time.perf_counter()
     out = fn(*args)
     return out, time.perf_counter() - t0
+
+
+def first_tasks_s(executor) -> float:
+    """The time until one trivial task per slot has come back from a fresh executor: its
+    processes' start (the pool starts them with the first tasks, Ray its workers)."""
+    from tactinsert.execution.backends import as_completed
+
+    t0 = time.perf_counter()
+    list(as_completed(executor, [executor.submit(pow, k, 2) for k in range(executor.slots)]))
+    return time.perf_counter() - t0
+
+
+def startup(slots: int) -> dict:
+    """Start-up of each backend: making it, then its first trivial tasks."""
+    from tactinsert.execution import ProcessExecutor, RayExecutor, SerialExecutor
+
+    out = {}
+    for kind, make in (
+        ("serial", SerialExecutor),
+        ("process", lambda: ProcessExecutor(slots)),
+        ("ray", lambda: RayExecutor(num_cpus=slots)),
+    ):
+        t0 = time.perf_counter()
+        with make() as ex:
+            made = time.perf_counter() - t0
+            first = first_tasks_s(ex)
+        out[kind] = {
+            "make_s": made,
+            "first_tasks_s": first,
+            "close_s": time.perf_counter() - t0 - made - first,
+        }
+    return out
 
 
 def run_backend(executor, root: Path, cfg, trials: int) -> dict:
@@ -187,7 +223,16 @@ def main() -> None:
     ap.add_argument("--slots", type=int, default=2, help="pool processes and Ray CPUs")
     ap.add_argument("--nodes", action="store_true", help="also: 1 vs 2 local worker nodes")
     ap.add_argument("--real-training-s", type=float, default=REAL_TRAINING_S)
+    ap.add_argument("--startup-only", action="store_true", help="only each backend's start-up")
     args = ap.parse_args()
+    if args.startup_only:
+        res = startup(args.slots)
+        for kind, r in res.items():
+            print(
+                f"{kind:<8} make {r['make_s']:6.2f} s, first {args.slots} tasks {r['first_tasks_s']:6.2f} s, close {r['close_s']:6.2f} s"
+            )
+        print(json.dumps({k: {a: round(b, 4) for a, b in v.items()} for k, v in res.items()}))
+        return
 
     import torch
 
@@ -221,18 +266,20 @@ def main() -> None:
         f"an evaluation of 2 x {args.trials} trials; {args.slots} slots; load "
         f"{os.getloadavg()[0]:.2f}"
     )
-    print(f"{'backend':<9} {'start s':>8} {'train s':>8} {'ideal s':>8} {'over/task s':>11} "
-          f"{'% of RL*':>8} {'eval s':>7}")  # fmt: skip
+    print(f"{'backend':<9} {'start s':>8} {'train s':>8} {'packed s':>8} {'exec/task s':>11} "
+          f"{'% of RL*':>8} {'contention/task s':>17} {'eval s':>7}")  # fmt: skip
     for kind in ("serial", "process", "ray"):
         r = res[kind]
-        best = ideal(serial_tasks, r["slots"] if kind != "serial" else 1)
-        r["ideal_train_s"] = best
-        r["overhead_per_task_s"] = (r["startup_s"] + r["train_wall_s"] - best) / TRAININGS
+        own = r["train_task_s"]
+        packed = ideal(own, r["slots"] if kind != "serial" else 1)
+        r["packed_train_s"] = packed
+        r["overhead_per_task_s"] = (r["startup_s"] + r["train_wall_s"] - packed) / TRAININGS
         r["overhead_pct_of_real_training"] = 100.0 * r["overhead_per_task_s"] / args.real_training_s
+        r["contention_per_task_s"] = (sum(own) - sum(serial_tasks)) / TRAININGS
         print(
-            f"{kind:<9} {r['startup_s']:8.2f} {r['train_wall_s']:8.2f} {best:8.2f} "
+            f"{kind:<9} {r['startup_s']:8.2f} {r['train_wall_s']:8.2f} {packed:8.2f} "
             f"{r['overhead_per_task_s']:11.2f} {r['overhead_pct_of_real_training']:8.3f} "
-            f"{r['eval_wall_s']:7.2f}"
+            f"{r['contention_per_task_s']:17.2f} {r['eval_wall_s']:7.2f}"
         )
     if "scaling" in res:
         s = res["scaling"]

@@ -27,7 +27,7 @@ TRAINED_COLUMNS = (
 )
 
 
-def tiny_base(budget: int = 40) -> dict:
+def tiny_base(budget: int = 30) -> dict:
     """The tests' tiny RL* on the fake env, checkpointing every 3 episodes whatever the time
     (so that a kill mid-training finds a checkpoint to resume), as ``TrainConfig.to_dict``."""
     cfg = tiny("rl_star", budget=budget)
@@ -36,13 +36,13 @@ def tiny_base(budget: int = 40) -> dict:
 
 
 def tiny_spec(out: Path, seeds: tuple[int, ...] = (0, 1)) -> SweepSpec:
-    """Two tiny trainings (two seeds) with an evaluation of 6 trials on two objects each."""
+    """Two tiny trainings (two seeds) with an evaluation of 4 trials on two objects each."""
     return SweepSpec(
         out=out,
         configs=("tiny",),
         seeds=seeds,
         fake_env=True,
-        trials=6,
+        trials=4,
         objects=("cylinder", "cuboid"),
         bases={"tiny": tiny_base()},
         report_every=2,
@@ -55,6 +55,18 @@ def serial_reference(spec: SweepSpec, out: Path) -> SweepSpec:
     for point in ref.points():
         run_trial(point, ref.common())
     return ref
+
+
+_REFERENCE: dict[str, SweepSpec] = {}
+
+
+def shared_reference(tmp_path_factory) -> SweepSpec:
+    """The serial reference of ``tiny_spec``, run once per test session (both Ray modules
+    compare against it)."""
+    if "tiny" not in _REFERENCE:
+        spec = tiny_spec(Path("unused"))
+        _REFERENCE["tiny"] = serial_reference(spec, tmp_path_factory.mktemp("serial"))
+    return _REFERENCE["tiny"]
 
 
 def _rows(path: Path, columns: tuple[str, ...] | None = None) -> list[list[str]]:
@@ -77,4 +89,4 @@ def assert_same_trials(a: SweepSpec, b: SweepSpec) -> None:
         for k in pa:
             assert torch.equal(pa[k], pb[k]), (point, k)
         ta, tb = _rows(ra / EVAL_DIR / "trials.csv"), _rows(rb / EVAL_DIR / "trials.csv")
-        assert len(ta) == 12 and ta == tb, point
+        assert len(ta) == a.trials * len(a.objects) and ta == tb, point

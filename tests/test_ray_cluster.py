@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import ray
 
-from ray_support import assert_same_trials, serial_reference, tiny_spec
+from ray_support import assert_same_trials, shared_reference, tiny_spec
 from tactinsert.agents.baselines import RandomPolicy
 from tactinsert.evaluation import runner as ev
 from tactinsert.evaluation.protocol import EvalConfig
@@ -138,7 +138,7 @@ def _wait_for(cond, what: str, log: Path) -> None:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The tiny sweep run serially, without Ray."""
-    return serial_reference(tiny_spec(Path("unused")), tmp_path_factory.mktemp("serial"))
+    return shared_reference(tmp_path_factory)
 
 
 def test_an_evaluation_across_two_nodes_is_the_serial_one(cluster):

@@ -99,8 +99,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run or resume the sweep and print its result table; return 0, or 1 if a trial failed."""
-    from tactinsert.execution.sweep import RESULTS_MD, SweepSpec, parse_axes, run_sweep
+    from tactinsert import atomic_io
+    from tactinsert.execution.sweep import (
+        RESULTS_MD,
+        SWEEP_FILE,
+        SweepSpec,
+        parse_axes,
+        run_sweep,
+    )
 
+    atomic_io.check_fresh_folder(
+        args.out, (SWEEP_FILE,), "use another --out (a sweep resumes only its own folder)"
+    )
     args.ray = args.ray if args.ray is not None else _executor.LOCAL  # a sweep is always on Ray
     _executor.check_flags(args)
     spec = SweepSpec(

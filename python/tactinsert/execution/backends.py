@@ -60,6 +60,12 @@ class Executor:
         """How many one-CPU tasks run at once."""
         return 1
 
+    @property
+    def gpus(self) -> float:
+        """How many GPUs tasks can ask for (Ray's cluster; 0 for the local backends, whose
+        tasks use whatever device their config names)."""
+        return 0.0
+
     def share(self, obj: Any) -> Any:
         """A handle of ``obj`` to pass to many tasks (Ray stores it once in its object store;
         the others pass the object itself)."""

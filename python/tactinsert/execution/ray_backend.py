@@ -101,6 +101,11 @@ class RayExecutor(Executor):
         """The cluster's CPUs."""
         return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
 
+    @property
+    def gpus(self) -> float:
+        """The cluster's GPUs."""
+        return float(self.ray.cluster_resources().get("GPU", 0.0))
+
     def share(self, obj: Any) -> Any:
         """``obj`` put once in Ray's object store; tasks receive the object."""
         return self.ray.put(obj)

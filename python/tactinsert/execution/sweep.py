@@ -23,6 +23,8 @@ import hashlib
 import itertools
 import json
 import math
+import os
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,13 +190,19 @@ def trial_config(point: dict[str, Any], common: dict[str, Any]) -> Any:
 Report = Callable[[dict[str, Any]], None]
 
 
-def _train_report(report: Report | None, every: int) -> Any:
+def _train_report(report: Report | None, every: int, budget: int) -> Any:
     if report is None:
         return None
+    t0 = time.perf_counter()
+    first: list[int] = []  # the attempts count when this invocation started reporting
 
     def on_episode(row: dict, recent: Sequence[dict]) -> None:
+        total = int(row["attempts_total"])
+        if not first:
+            first.append(total)
         if int(row["episode"]) % every:
             return
+        rate = (total - first[0]) / max(1e-9, time.perf_counter() - t0)  # attempts/s
         report(
             {
                 "rolling_success": float(sum(r["success"] for r in recent) / len(recent)),
@@ -203,6 +211,8 @@ def _train_report(report: Report | None, every: int) -> Any:
                 "attempts_total": int(row["attempts_total"]),
                 "episode": int(row["episode"]),
                 "stage": int(row["stage"]),
+                # the training's time left at its current pace (its evaluation not counted)
+                "train_left_min": max(0, budget - total) / rate / 60 if rate > 0 else math.nan,
             }
         )
 
@@ -227,7 +237,9 @@ def run_trial(
         cfg,
         run,
         budget=common.get("budget"),
-        on_episode=_train_report(report, int(common.get("report_every", 1))),
+        on_episode=_train_report(
+            report, int(common.get("report_every", 1)), common.get("budget") or cfg.budget
+        ),
     )
     policy, _, source = load_any(run)
     ecfg = EvalConfig(
@@ -320,7 +332,7 @@ def _tuner(spec: SweepSpec, verbose: int) -> Any:
         )
     reporter = tune.CLIReporter(
         parameter_columns=["config", "seed", "set", "physics"],
-        metric_columns=[*TRAIN_METRICS, *EVAL_METRICS],
+        metric_columns=[*TRAIN_METRICS, "train_left_min", *EVAL_METRICS],
         metric=TABLE_METRIC,
         mode="max",
         max_report_frequency=15,
@@ -361,8 +373,17 @@ def run_sweep(
             f"{spec.out} holds another sweep ({saved}); use another --out or delete it"
         )
     atomic_io.write_json(saved, spec.to_json())
+    # Tune's table of trials with our columns (its newer console output ignores a reporter)
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     owned = init_ray(address, num_cpus, dashboard)
     try:
+        import ray
+
+        have = ray.cluster_resources().get("GPU", 0.0)
+        if spec.gpus > have:  # such a trial would wait for a GPU forever
+            raise ValueError(
+                f"--gpus-per-trial: {spec.gpus:g} asked for, the Ray cluster has {have:g} GPU(s)"
+            )
         tuner, restored = _tuner(spec, verbose)
         if restored:
             log(f"[sweep] resuming {spec.out / TUNE_DIR}")

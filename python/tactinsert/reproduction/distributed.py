@@ -65,6 +65,11 @@ def reproduce_on(
     log: Callable[[str], None] = print,
 ) -> ReproduceOutput:
     """Train and evaluate every row of ``cfg`` through ``executor``; see the module docstring."""
+    if cfg.gpus_per_training > executor.gpus:  # such a training would wait for a GPU forever
+        raise ValueError(
+            f"--gpus-per-trial: {cfg.gpus_per_training:g} asked for, the {executor.kind} "
+            f"executor has {executor.gpus:g} GPU(s)"
+        )
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     state = State(out / STATE_FILE, cfg.settings())
@@ -100,41 +105,54 @@ def reproduce_on(
         )
         return result
 
-    # (row, config, budget) of every training this reproduction needs
+    # (row, config, budget) of every training this reproduction needs; the bootstrap row's
+    # training only where RL*'s run keeps no snapshot of its bootstrapped actor
     trainings: list[tuple[str, str, int | None]] = [
         (n, cfg.train_configs.get(n, n), cfg.budgets.get(n)) for n in cfg.policies
     ]
-    if cfg.bootstrap and "rl_star" in cfg.policies:
-        star = out / "runs" / "rl_star"
-        if find_bootstrap_snapshot(star) is None:
-            trainings.append((BOOTSTRAP, cfg.train_configs.get("rl_star", "rl_star"), 1))
     runs: dict[str, Path] = {name: out / "runs" / name for name, _, _ in trainings}
+    runs[BOOTSTRAP] = out / "runs" / BOOTSTRAP
     started: dict[cf.Future, tuple[str, str, int | None, float]] = {}
-    evals = cf.ThreadPoolExecutor(max_workers=max(1, len(trainings) + len(cfg.scripted)))
+    evals = cf.ThreadPoolExecutor(max_workers=max(1, len(trainings) + 1 + len(cfg.scripted)))
     rows: dict[str, cf.Future] = {}
+
+    def start(name: str, config: str, budget: int | None) -> None:
+        if state.trained(name) and runs[name].is_dir():
+            log(f"[reproduce] {name}: trained (skipped)")
+            trained(name)
+            return
+        log(f"[reproduce] {name}: training {config} into {runs[name]} ({executor.kind})")
+        fut = executor.submit(
+            train_task,
+            train_fn,
+            config,
+            str(runs[name]),
+            cfg.seed,
+            budget,
+            float(cfg.gpus_per_training),
+            resources=res,
+            name=f"train {name}",
+        )
+        started[fut] = (name, config, budget, time.perf_counter())
+
+    def trained(name: str) -> None:
+        """Evaluate the row ``name`` now trained; after RL*, the bootstrap row."""
+        rows[name] = evals.submit(evaluate_row, name, runs[name])
+        if name == "rl_star" and cfg.bootstrap:
+            boot = find_bootstrap_snapshot(runs[name])
+            if boot is not None:
+                rows[BOOTSTRAP] = evals.submit(evaluate_row, BOOTSTRAP, boot)
+            else:  # RL*'s config stopped after one attempt, while its actor is still frozen
+                start(BOOTSTRAP, cfg.train_configs.get(name, name), 1)
+
     try:
         for s in cfg.scripted:  # nothing to train: they run while the trainings do
             rows[s] = evals.submit(evaluate_row, s, s)
         for name, config, budget in trainings:
-            if state.trained(name) and runs[name].is_dir():
-                log(f"[reproduce] {name}: trained (skipped)")
-                rows[name] = evals.submit(evaluate_row, name, runs[name])
-                continue
-            log(f"[reproduce] {name}: training {config} into {runs[name]} ({executor.kind})")
-            fut = executor.submit(
-                train_task,
-                train_fn,
-                config,
-                str(runs[name]),
-                cfg.seed,
-                budget,
-                float(cfg.gpus_per_training),
-                resources=res,
-                name=f"train {name}",
-            )
-            started[fut] = (name, config, budget, time.perf_counter())
-        for fut in as_completed(executor, list(started), cancel):
-            name, config, budget, t0 = started[fut]
+            start(name, config, budget)
+        while started:
+            fut = next(as_completed(executor, list(started), cancel))
+            name, config, budget, t0 = started.pop(fut)
             fut.result()  # a training that failed (after Ray's retries) stops the reproduction
             from tactinsert.training import run_finished  # lazily: torch
 
@@ -146,12 +164,13 @@ def reproduce_on(
                 name, {"run": str(runs[name]), "config": config, "budget": budget, "wall_s": wall}
             )
             log(f"[reproduce] {name}: trained ({wall:.0f} s)")
-            rows[name] = evals.submit(evaluate_row, name, runs[name])
-        boot = find_bootstrap_snapshot(runs["rl_star"]) if "rl_star" in runs else None
-        if cfg.bootstrap and boot is not None and BOOTSTRAP not in rows:
-            rows[BOOTSTRAP] = evals.submit(evaluate_row, BOOTSTRAP, boot)
-        order = [*cfg.policies, *([BOOTSTRAP] if BOOTSTRAP in rows else []), *cfg.scripted]
-        results = [rows[r].result() for r in order]
+            trained(name)
+        order = [
+            r
+            for p in cfg.policies
+            for r in (p, *([BOOTSTRAP] if p == "rl_star" and BOOTSTRAP in rows else []))
+        ]
+        results = [rows[r].result() for r in (*order, *cfg.scripted)]
     except BaseException:
         cancel.set()
         executor.cancel(list(started))
