@@ -113,11 +113,14 @@ def test_a_tiny_sweep_on_ray_tune_is_the_serial_run(local_ray, tmp_path, tmp_pat
     assert all(r["eval_success"] is not None and r["attempts_total"] >= 30 for r in rows)
     assert (spec.out / RESULTS_CSV).is_file() and (spec.out / "tune").is_dir()
     # each trial reported its training to Tune as it went, then its evaluation
-    progress = [p.read_text().splitlines() for p in (spec.out / "tune").glob("*/progress.csv")]
-    assert len(progress) == 2
-    assert all(
-        "rolling_success" in p[0] and "eval_success" in p[0] and len(p) > 4 for p in progress
-    )
+    reports = [
+        [json.loads(line) for line in p.read_text().splitlines()]
+        for p in (spec.out / "tune").glob("*/result.json")
+    ]
+    assert len(reports) == 2
+    for rep in reports:
+        assert len(rep) >= 3 and all("rolling_success" in r for r in rep)
+        assert "eval_success" not in rep[0] and "eval_success" in rep[-1]
     assert_same_trials(spec, shared_reference(tmp_path_factory))
 
 
