@@ -314,7 +314,9 @@ _CHUNK_ENV: dict[str, Any] = {}
 
 
 def _chunk_env(factory: EnvFactory, obs_mode: str, cfg: EvalConfig) -> Any:
-    key = (getattr(factory, "__module__", ""), getattr(factory, "__qualname__", ""), obs_mode, cfg)
+    # A module-level factory arrives as the same object in every chunk and is reused; a closure
+    # or partial arrives as a new object (equal only to itself), so its env is built anew.
+    key = (factory, obs_mode, cfg)
     if _CHUNK_ENV.get("key") == key:
         return _CHUNK_ENV["env"]
     old = _CHUNK_ENV.pop("env", None)
@@ -323,11 +325,7 @@ def _chunk_env(factory: EnvFactory, obs_mode: str, cfg: EvalConfig) -> Any:
         close()
     _CHUNK_ENV.clear()
     env = factory(obs_mode, cfg)
-    try:
-        hash(key)
-        _CHUNK_ENV.update(key=key, env=env)
-    except TypeError:  # a config that does not hash (an unhashable env option): no cache
-        pass
+    _CHUNK_ENV.update(key=key, env=env)
     return env
 
 

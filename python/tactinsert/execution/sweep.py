@@ -242,8 +242,12 @@ def run_trial(
         ),
     )
     policy, _, source = load_any(run)
+    physics = cfg.env.kwargs.get("physics")  # a physics sweep evaluates in its own physics
     ecfg = EvalConfig(
-        objects=tuple(common["objects"]), trials=int(common["trials"]), seed=common["eval_seed"]
+        objects=tuple(common["objects"]),
+        trials=int(common["trials"]),
+        seed=common["eval_seed"],
+        env_kwargs={} if physics is None else {"physics": physics},
     )
     edir = run / EVAL_DIR
     res = evaluate(
