@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     executor = _executor.executor_from(args) if args.ray is not None else None
     try:
-        res = reproduce(cfg, executor=executor)
+        res = reproduce(cfg) if executor is None else reproduce(cfg, executor=executor)
     finally:
         if executor is not None:
             executor.close()
