@@ -133,6 +133,20 @@ def object_catalogue() -> list[dict[str, _Any]]:
 def object_footprint(name: str, offset: float = 0.0, n: int = 64) -> _np.ndarray:
     """(K, 2) float64 convex outline, counter-clockwise, grown by ``offset``."""
 
+def capture_fits(
+    name: str,
+    errors: _np.ndarray,
+    erode: float = 0.0,
+    grow: float = 0.0,
+    gap: float | None = None,
+    normals: _np.ndarray | None = None,
+    offsets: _np.ndarray | None = None,
+) -> _np.ndarray:
+    """(N,) bool: the footprint of ``name`` shrunk by ``erode`` (m), moved by each error of
+    ``errors`` (N, 3) float64 (x m, y m, theta rad), lies inside the opening grown by ``grow``
+    (m): the hole (``gap``: the footprint grown by it) or the half-planes ``normals @ p <=
+    offsets`` ((M, 2) unit normals, (M,) m). Exact (``contact_sim::objects::capture``)."""
+
 def object_mesh(name: str, segments: int = 128) -> tuple[_np.ndarray, _np.ndarray]:
     """(N, 3) float64 vertices and (M, 3) int32 outward triangles of the closed convex mesh."""
 

@@ -33,6 +33,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tactinsert.commands.track",
     "tactinsert.commands.scene",
     "tactinsert.commands.probe",
+    "tactinsert.commands.capture",
     "tactinsert.commands.train",
     "tactinsert.commands.calibrate",
     "tactinsert.commands.evaluate",

@@ -8,6 +8,7 @@ use pyo3::types::PyDict;
 
 use contact_sim::geometry::pose_from_array;
 use contact_sim::objects;
+use contact_sim::objects::capture;
 use contact_sim::{
     FieldKind, FieldValue, FrameOut, FrameStats, MarkerStyle, Renderer, SensorConfig,
 };
@@ -77,6 +78,83 @@ fn object_footprint<'py>(
     let a = Array2::from_shape_vec((f.len(), 2), flat)
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(a.into_pyarray(py))
+}
+
+/// Reads a C-contiguous float64 array of shape `expected` and checks it is finite.
+fn floats_from(
+    name: &str,
+    obj: &Bound<'_, PyAny>,
+    expected: &[Option<usize>],
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let a = validate::array_of::<f64>(name, "float64", obj)?;
+    let shape = a.shape().to_vec();
+    validate::shape_is(name, &shape, expected)?;
+    let r = a
+        .try_readonly()
+        .map_err(|e| validate::borrow_error(name, e))?;
+    validate::c_contiguous(name, &r)?;
+    let flat = r.as_slice().map_err(validate::value_error)?.to_vec();
+    validate::finite(name, &flat)?;
+    Ok((flat, shape))
+}
+
+/// Whether each error's footprint (shrunk by `erode`) lies inside an opening (grown by `grow`):
+/// the hole (`gap`: the footprint grown by it) or half-planes `normals @ p <= offsets`.
+#[pyfunction]
+#[pyo3(
+    signature = (name, errors, erode=validate::Arg::of(0.0), grow=validate::Arg::of(0.0), gap=None, normals=None, offsets=None),
+    text_signature = "(name, errors, erode=0.0, grow=0.0, gap=None, normals=None, offsets=None)"
+)]
+#[allow(clippy::too_many_arguments)]
+fn capture_fits<'py>(
+    py: Python<'py>,
+    name: validate::Arg<String>,
+    errors: &Bound<'py, PyAny>,
+    erode: validate::Arg<f64>,
+    grow: validate::Arg<f64>,
+    gap: Option<validate::Arg<f64>>,
+    normals: Option<&Bound<'py, PyAny>>,
+    offsets: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyArray1<bool>>> {
+    let (o, name) = lookup(name)?;
+    let (errs, shape) = floats_from("errors", errors, &[None, Some(3)])?;
+    let limit = o.max_erode();
+    let erode = validate::float_in("erode", erode, 0.0, limit)?;
+    let grow = validate::float_in("grow", grow, 0.0, 1.0)?;
+    let opening = match (gap, normals, offsets) {
+        (Some(g), None, None) => capture::Opening::Grown {
+            gap: validate::float_in("gap", g, 0.0, 1.0)?,
+        },
+        (None, Some(n), Some(d)) => {
+            let (n, ns) = floats_from("normals", n, &[None, Some(2)])?;
+            let (d, _) = floats_from("offsets", d, &[Some(ns[0])])?;
+            let mut planes = Vec::with_capacity(ns[0]);
+            for (i, (nv, dv)) in n.chunks_exact(2).zip(d).enumerate() {
+                if (nv[0].hypot(nv[1]) - 1.0).abs() > 1e-9 {
+                    return Err(PyValueError::new_err(format!(
+                        "normals[{i}]: expected a unit vector, got {nv:?}"
+                    )));
+                }
+                planes.push(([nv[0], nv[1]], dv));
+            }
+            capture::Opening::HalfPlanes(planes)
+        }
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "gap, normals, offsets: expected either gap (the hole) or normals and offsets \
+                 (half-planes) for {name}"
+            )))
+        }
+    };
+    let out = py.detach(|| {
+        validate::guarded("capture_fits", "errors", || {
+            errs.chunks_exact(3)
+                .map(|e| o.fits(&opening, erode, grow, [e[0], e[1], e[2]]))
+                .collect::<Result<Vec<bool>, _>>()
+        })
+    })?;
+    debug_assert_eq!(out.len(), shape[0]);
+    Ok(out.into_pyarray(py))
 }
 
 type MeshArrays<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<i32>>);
@@ -491,6 +569,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(object_catalogue, m)?)?;
     m.add_function(wrap_pyfunction!(object_footprint, m)?)?;
     m.add_function(wrap_pyfunction!(object_mesh, m)?)?;
+    m.add_function(wrap_pyfunction!(capture_fits, m)?)?;
     Ok(())
 }
 
