@@ -99,6 +99,26 @@ class GraspPhysics:
     # than in others, and, on the round objects' rim contacts, a simulator that a mirror image
     # of the error does not mirror (docs/results.md, "Environment and probe").
     cone: str = "elliptic"
+    # The object and the fixture are rigid (machined, moulded): the cell's only compliance is
+    # the gel, in the grasp's joints above. MuJoCo's contacts are soft, though: a contact
+    # pushed with an unconstrained acceleration a sinks until d k r = (1 - d) a, with
+    # k = 1 / timeconst^2 (critical damping) and d the impedance (0.9-0.95), and the push of a
+    # blocked grasp (its slip limit, about 7 N on the 0.1 kg object) is large. With MuJoCo's
+    # default timeconst of 0.02 s a blocked object sinks 0.6-0.8 mm into the rim: more than
+    # the 0.5 mm rounding of a real edge, so an object that overlaps the rim by that much
+    # finds a contact normal turned sideways and slides in. "rigid" sets the contact's time
+    # constant to the smallest that the integrator resolves, two timesteps (MuJoCo's
+    # documented lower bound for solref), and the same push sinks it 0.05-0.07 mm
+    # (docs/results.md has the measurement). "default" is MuJoCo's 0.02 s.
+    contacts: str = "rigid"
+
+    def contact_timeconst(self) -> float:
+        """The contact constraints' time constant (s): see ``contacts``."""
+        if self.contacts == "rigid":
+            return 2.0 * self.timestep
+        if self.contacts == "default":
+            return 0.02
+        raise ValueError(f"physics.contacts: expected 'rigid' or 'default', got {self.contacts!r}")
 
 
 @dataclass(frozen=True)
@@ -202,12 +222,33 @@ def fixture_boxes(
 
 def fixture_footprint(env: str, object_name: str) -> np.ndarray:
     """The outline ``(K, 2)`` (m, counter-clockwise, object frame at zero error = world) that the
-    fixture of ``env`` is built from for ``object_name``: the footprint grown by
-    ``side_gap("hole")`` for the hole (the opening's outline), the plain footprint for the walls
-    (they sit ``side_gap(env)`` beyond its bounding box)."""
+    fixture of ``env`` is built from for ``object_name``: for the hole, the footprint grown by
+    ``side_gap("hole")`` as a polygon of about ``HOLE_SEGMENTS`` edges that circumscribes it
+    (``circumscribed``: the plate never covers a point of the exact opening, and it leaves at
+    most a chord's sag more, 0.16 mm on the cylinder's 19 mm radius); the plain footprint for
+    the walls (they sit ``side_gap(env)`` beyond its bounding box)."""
     _check_env(env)
-    gap = side_gap(env) if env == "hole" else 0.0
-    return objects.footprint(object_name, offset=gap, n=HOLE_SEGMENTS)
+    if env != "hole":
+        return objects.footprint(object_name, offset=0.0, n=HOLE_SEGMENTS)
+    gap = side_gap(env)
+    inscribed = objects.footprint(object_name, offset=gap, n=HOLE_SEGMENTS)
+    return circumscribed(inscribed, objects.footprint(object_name, offset=gap, n=4096))
+
+
+def circumscribed(poly: np.ndarray, dense: np.ndarray) -> np.ndarray:
+    """The polygon of ``poly``'s edge directions moved out to touch the convex outline sampled
+    by ``dense`` (both counter-clockwise): each edge on its support line, the vertices where
+    consecutive support lines meet. It contains the outline (up to the dense sampling's sag)."""
+    poly = _merge_collinear(poly)
+    d = np.roll(poly, -1, axis=0) - poly
+    n = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
+    h = (dense @ n.T).max(axis=0)  # the outline's support in each edge's normal direction
+    # vertex i: lines i-1 and i meet
+    n0, h0 = np.roll(n, 1, axis=0), np.roll(h, 1)
+    det = n0[:, 0] * n[:, 1] - n0[:, 1] * n[:, 0]
+    x = (h0 * n[:, 1] - h * n0[:, 1]) / det
+    y = (n0[:, 0] * h - n[:, 0] * h0) / det
+    return np.stack([x, y], axis=1)
 
 
 def free_region(env: str, footprint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -272,6 +313,7 @@ def mjcf(spec: SceneSpec) -> str:
     def dmp(k: float, inertia: float) -> float:
         return 2 * ph.damping_ratio * math.sqrt(k * inertia)
 
+    solref = f'solref="{ph.contact_timeconst():.6g} 1"'
     vtxt = " ".join(f"{v:.6f}" for v in np.asarray(verts, dtype=np.float64).reshape(-1))
     ftxt = " ".join(str(int(i)) for i in np.asarray(faces).reshape(-1))
     fixture = "\n      ".join(
@@ -302,7 +344,7 @@ def mjcf(spec: SceneSpec) -> str:
   <visual><global offwidth="1280" offheight="960"/></visual>
   <default>
     <default class="fixture">
-      <geom rgba="0.55 0.45 0.35 1" friction="{ph.env_friction} 0.005 0.0001" contype="1" conaffinity="1"/>
+      <geom rgba="0.55 0.45 0.35 1" friction="{ph.env_friction} 0.005 0.0001" contype="1" conaffinity="1" {solref}/>
     </default>
     <default class="visual">
       <geom contype="0" conaffinity="0" group="1" density="0"/>
@@ -313,7 +355,7 @@ def mjcf(spec: SceneSpec) -> str:
   </asset>
   <worldbody>
     <light pos="0.2 -0.2 0.6" dir="-0.3 0.3 -1" diffuse="0.8 0.8 0.8"/>
-    <geom name="table" type="plane" size="0.3 0.3 0.01" rgba="0.8 0.8 0.8 1" friction="{ph.env_friction} 0.005 0.0001"/>
+    <geom name="table" type="plane" size="0.3 0.3 0.01" rgba="0.8 0.8 0.8 1" friction="{ph.env_friction} 0.005 0.0001" {solref}/>
     <body name="fixture" pos="0 0 0">
       {fixture}
     </body>
@@ -328,7 +370,7 @@ def mjcf(spec: SceneSpec) -> str:
         {joints}
         <inertial pos="0 0 {com_z:.6f}" mass="{m}" diaginertia="{ixx:.6g} {iyy:.6g} {izz:.6g}"/>
         <geom name="object" type="mesh" mesh="object_mesh" pos="0 0 {-gh:.6f}" rgba="0.2 0.5 0.8 1"
-              friction="{ph.env_friction} 0.005 0.0001" contype="2" conaffinity="1" density="0"/>
+              friction="{ph.env_friction} 0.005 0.0001" contype="2" conaffinity="1" density="0" {solref}/>
       </body>
     </body>
   </worldbody>
