@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from tactinsert.envs.attempt import hand_pose_for_error
+from tactinsert.paper import EVAL_TRIALS_PER_OBJECT as EVAL_TRIALS
 from tactinsert.sim import capture, scenes
 from tactinsert.sim.robot import GraspVariation, MujocoRobot
 
@@ -91,6 +92,8 @@ def summarize(
         "band_inserted": int((band & inserted).sum()),
         "band_blocked": int((band & blocked).sum()),
         "first_attempt_rate": float(inserted.mean()),
+        # the evaluation protocol's trials are the first of these (trial i depends on i only)
+        "first_attempt_rate_250": float(inserted[:EVAL_TRIALS].mean()),
         "unstable": int(unstable.sum()),
         "disagreements": {
             "inserted_though_on_rim": listed(on_rim_inserted),
@@ -131,17 +134,29 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     """The table of the rows (one per env and object)."""
     head = (
         "| env | object | fits | band | rim | agreement % | inserted on rim | blocked though "
-        "fits | band inserted / blocked | first attempt % | unstable |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        f"fits | band inserted / blocked | first attempt % | of the first {EVAL_TRIALS} % | "
+        "unstable |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     body = "".join(
         f"| {r['env']} | {r['object']} | {r['fits']} | {r['band']} | {r['rim']} | "
         f"{100 * r['agreement']:.1f} | {r['inserted_though_on_rim']} | "
         f"{r['blocked_though_fits']} | {r['band_inserted']} / {r['band_blocked']} | "
-        f"{100 * r['first_attempt_rate']:.1f} | {r['unstable']} |\n"
+        f"{100 * r['first_attempt_rate']:.1f} | {100 * r['first_attempt_rate_250']:.1f} | "
+        f"{r['unstable']} |\n"
         for r in rows
     )
     return head + body
+
+
+def save_arrays(rows: list[dict[str, Any]], path: Any) -> None:
+    """Every row's errors, classes and outcomes in one ``.npz``, written atomically."""
+    import numpy as np
+
+    from tactinsert import atomic_io
+
+    arrays = {f"{r['env']}/{r['object']}/{k}": v for r in rows for k, v in r["_arrays"].items()}
+    atomic_io.write_with(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def plot(rows: list[dict[str, Any]], path: Any) -> None:
@@ -157,7 +172,7 @@ def plot(rows: list[dict[str, Any]], path: Any) -> None:
     envs = sorted({r["env"] for r in rows}, key=[r["env"] for r in rows].index)
     objs = sorted({r["object"] for r in rows}, key=[r["object"] for r in rows].index)
     fig, axes = plt.subplots(
-        len(envs), len(objs), figsize=(2.4 * len(objs), 2.6 * len(envs)), squeeze=False
+        len(envs), len(objs), figsize=(2.4 * len(objs), 2.9 * len(envs)), squeeze=False
     )
     colours = {capture.FITS: "tab:green", capture.BAND: "tab:orange", capture.RIM: "tab:blue"}
     for r in rows:

@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Draw errors per object as the evaluation protocol draws its trials, "
         "simulate the first attempt with the simulator's truth (physics only), and compare the "
         "outcome with the error's capture class (fits: must insert; rim: must be blocked; band: "
-        "the physics decides). Writes OUT/capture.json, OUT/capture.md and OUT/capture.png.",
+        "the physics decides). Writes OUT/capture.json, OUT/capture.md, OUT/capture.png and OUT/capture_arrays.npz.",
     )
     from tactinsert.sim.capture import CAPTURE_ENVIRONMENTS
 
@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     md = study.markdown(rows)
     atomic_io.write_text(args.out / "capture.md", md)
     study.plot(rows, args.out / "capture.png")
+    study.save_arrays(rows, args.out / "capture_arrays.npz")
     print(md, end="")
     print(f"wrote {args.out / 'capture.json'}, capture.md and capture.png")
     return 0
