@@ -137,7 +137,7 @@ def test_error_away_from_the_walls_inserts(robots: dict[str, MujocoRobot], env: 
 def test_chamfer_guides_the_big_bottle_in(robots: dict[str, MujocoRobot]) -> None:
     # 4 mm off: its 22.5 mm radius overlaps the 24 mm hole by 2.5 mm, within the 5 mm chamfer's
     # reach. The farther the start, the longer the chamfer slides on the rim and the less deep
-    # the bottle gets in the 0.5 s window (4.66 mm from 3 mm off, 3.83 mm from 5 mm: short of
+    # the bottle gets in the 0.5 s window (4.69 mm from 3 mm off, 3.86 mm from 5 mm: short of
     # the 4 mm insertion depth with rigid contacts).
     rec = _attempt(robots["hole"], "big_bottle", (0.004, 0.0, 0.0))
     assert rec.inserted and rec.deflection[-1, 1] < -0.0003  # pushed back toward the centre
@@ -160,7 +160,7 @@ def test_mirror_in_grasp_rotation_flips(robots: dict[str, MujocoRobot], env: str
             assert a[4] == pytest.approx(-b[4], rel=0.05, abs=1e-4)
             continue
         # blocked at 4, 5.5 and 6 mm: the rotation's size depends on where the bottom lands on
-        # the plate's edge (0.1 to 0.6 degrees with rigid contacts); the mirror flips it every
+        # the plate's edge (0.15 to 0.6 degrees with rigid contacts); the mirror flips it every
         # time. (At exactly
         # y = 0 a round bottom on the round rim balances on a ridge: at -5 mm the cylinder slides
         # off it sideways, Fy 0.9 N, and at +5 mm it does not, an unstable equilibrium that

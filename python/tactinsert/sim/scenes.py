@@ -107,15 +107,18 @@ class GraspPhysics:
     # default timeconst of 0.02 s a blocked object sinks 0.6-0.8 mm into the rim: more than
     # the 0.5 mm rounding of a real edge, so an object that overlaps the rim by that much
     # finds a contact normal turned sideways and slides in. "rigid" sets the contact's time
-    # constant to the smallest that the integrator resolves, two timesteps (MuJoCo's
-    # documented lower bound for solref), and the same push sinks it 0.05-0.07 mm
-    # (docs/results.md has the measurement). "default" is MuJoCo's 0.02 s.
+    # constant to four timesteps, the stiffest contact this step integrates without chatter:
+    # at two (MuJoCo's documented lower bound for solref) a blocked cuboid on the hole's
+    # corner loses and regains contact between steps and its gel shear bounces by up to
+    # 2.9 mm; at four by at most 0.3 mm, and the same push sinks it 0.10-0.14 mm
+    # (docs/results.md has the measurements).
+    # "default" is MuJoCo's 0.02 s.
     contacts: str = "rigid"
 
     def contact_timeconst(self) -> float:
         """The contact constraints' time constant (s): see ``contacts``."""
         if self.contacts == "rigid":
-            return 2.0 * self.timestep
+            return 4.0 * self.timestep
         if self.contacts == "default":
             return 0.02
         raise ValueError(f"physics.contacts: expected 'rigid' or 'default', got {self.contacts!r}")
