@@ -262,6 +262,18 @@ class MujocoRobot:
         t_geom = self._g_obj @ c.mesh_offset
         c.model.geom_pos[c.geom_id] = t_geom[:3, 3]
         c.model.geom_quat[c.geom_id] = mat_to_quat(t_geom[:3, :3])
+        # MuJoCo's broadphase bounds the body by a box compiled for the geom's nominal pose (in
+        # the body's inertial frame): moved by the grasp's height offset, the object's bottom
+        # would stick out of it, and its contacts with the rim would never be looked for (it
+        # passed through the rim). The box is recomputed for the moved mesh.
+        m = c.model
+        r_i = quat_to_matrix(m.body_iquat[c.body_id])
+        pts = (
+            c.vertices @ self._g_obj[:3, :3].T + self._g_obj[:3, 3] - m.body_ipos[c.body_id]
+        ) @ r_i
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        adr, num = int(m.body_bvhadr[c.body_id]), int(m.body_bvhnum[c.body_id])
+        m.bvh_aabb[adr : adr + num] = np.concatenate([(lo + hi) / 2, (hi - lo) / 2 + 1e-6])
         self._slip_force = self.physics.grip_friction * 2.0 * grasp.force
         delta = float(np.clip(grasp.force / self.descent.gel_normal_stiffness, 0.0002, 0.0015))
         ymin, ymax = c.y_extent
