@@ -40,8 +40,10 @@ would let most of the evaluation's starts insert before any action (docs/results
 An attempt counts as inserted when the object entered the fixture's free region
 (``free_region``: its final bottom outline inside the hole's opening, or on the free side of
 the walls) and its bottom went ``DescentConfig.insert_depth`` below the fixture top (see
-``tactinsert.sim.robot``). Because the grasp is compliant, an object that overlaps an edge by
-a little is pushed aside and slides in; how far, per object, is in docs/results.md.
+``tactinsert.sim.robot``). Which errors must insert, which must be blocked and which are the
+physics' to decide is geometry (``tactinsert.sim.capture``); the contacts are rigid
+(``GraspPhysics.contacts``) so that an object overlapping the rim by more than an edge's
+rounding does not sink into it and slide in.
 """
 
 from __future__ import annotations
