@@ -31,15 +31,19 @@ def _half_planes(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return n, np.einsum("ij,ij->i", n, poly)
 
 
-def _margin_sampled(env: str, obj: str, err: np.ndarray, n: int = 4096) -> float:
+def _opening_sampled(env: str, obj: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The opening as half-planes: the hole's outline sampled by ``n`` points, or the walls."""
+    if env == "hole":
+        return _half_planes(objects.footprint(obj, offset=G, n=n))
+    return scenes.free_region(env, scenes.fixture_footprint(env, obj))
+
+
+def _margin_sampled(obj: str, opening: tuple, err: np.ndarray, n: int) -> float:
     """How far (m) the moved sampled outline reaches beyond the sampled opening (<= 0: inside)."""
     x, y, th = err
     c, s = math.cos(th), math.sin(th)
     pts = objects.footprint(obj, n=n) @ np.array([[c, s], [-s, c]]) + np.array([x, y])
-    if env == "hole":
-        nn, b = _half_planes(objects.footprint(obj, offset=G, n=n))
-    else:
-        nn, b = scenes.free_region(env, scenes.fixture_footprint(env, obj))
+    nn, b = opening
     return float((pts @ nn.T - b).max())
 
 
@@ -89,11 +93,14 @@ def test_mirror_images_classify_alike(env: str) -> None:
 def test_fits_agrees_with_a_sampled_containment(env: str) -> None:
     rng = np.random.default_rng(5)
     e = rng.uniform(-1, 1, (120, 3)) * np.array([3 * MM, 3 * MM, math.radians(8)])
+    n = 1024
     for obj in objects.ALL_OBJECTS:
         exact = capture.fits(env, obj, e)
+        opening = _opening_sampled(env, obj, n)
         for err, ok in zip(e, exact, strict=True):
-            m = _margin_sampled(env, obj, err)
-            # 4096 samples: a chord's sag is below 0.1 um for every outline of the catalogue
+            m = _margin_sampled(obj, opening, err, n)
+            # 1024 samples: a chord's sag is at most 0.11 um on the catalogue's largest outline
+            # (24 mm radius), on the outline and on the opening: 0.3 um in all, under 1 um
             if abs(m) > 1e-6:
                 assert ok == (m <= 0.0), (env, obj, err, m)
 
