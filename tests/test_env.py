@@ -233,17 +233,9 @@ def _shear_bounce_mm(env: InsertionEnv, seed: int) -> float:
 
 
 def test_blocked_cuboid_does_not_bounce_on_the_hole_corner() -> None:
-    """Seeds 360-379 (cuboid, grasp varied): at a 1/240 s step the blocked object bounces on the
-    hole's edge (contacts lost and regained between steps) and the gel shear goes up and down,
-    by more than 1 mm in 3 of the 20 (in 12 with the pyramidal friction cone); at the
-    default step it ramps to the friction limit and stays, but for a stick-slip ripple (one
-    attempt of 1.1 mm, the rest under 0.5 mm; a quarter of the coarse step's summed excursion)."""
-    coarse = dataclasses.replace(scenes.GraspPhysics(), timestep=1.0 / 240.0)
-    kw = {"env": "hole", "objects": "cuboid", "obs_mode": "ft", "inserted_start": "report"}
-    bouncing = InsertionEnv(physics=coarse, **kw)
-    env = InsertionEnv(**kw)
-    seeds = range(360, 380)
-    rough = np.array([_shear_bounce_mm(bouncing, s) for s in seeds])
-    fine = np.array([_shear_bounce_mm(env, s) for s in seeds])
-    assert (rough > 1.0).sum() >= 2 and rough.sum() > 6.0, rough
-    assert fine.max() < 1.5 and fine.sum() < rough.sum() / 3, fine
+    """Seeds 360-379 (cuboid, grasp varied), blocked on the hole's edge: the gel shear ramps to
+    the friction limit and stays; it never goes down by more than 1 mm summed over the press (a
+    bounce: contacts lost and regained between steps, the object tapping on the rim)."""
+    env = InsertionEnv(env="hole", objects="cuboid", obs_mode="ft", inserted_start="report")
+    fine = np.array([_shear_bounce_mm(env, s) for s in range(360, 380)])
+    assert fine.max() < 1.0, fine
