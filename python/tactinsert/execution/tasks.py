@@ -5,7 +5,7 @@ from its last checkpoint when the folder holds one (a worker killed mid-training
 Ray, a sweep restored after its driver died, a rerun by hand), or returns at once when the run
 has finished. The trainer's resume is exact (``tactinsert.training.trainer``), so a training
 that was interrupted and resumed ends with the parameters of one that was not. The chunk of
-evaluation trials is ``tactinsert.evaluation.runner.run_chunk``.
+evaluation trials is ``tactinsert.evaluation.chunks.run_chunk``.
 """
 
 from __future__ import annotations

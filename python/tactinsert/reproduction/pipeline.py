@@ -1,5 +1,8 @@
 """The reproduction of Table I: train the five policies, evaluate each, compare with the paper.
 
+(Above ~500 lines: the sequential schedule, its resumable state and the table it ends with are
+one job; the schedule on an executor is ``tactinsert.reproduction.distributed``.)
+
 ``reproduce(ReproduceConfig(...))`` is resumable: its progress lives in ``OUT/reproduce.json``
 (written atomically after every step). A finished training is not run again; an interrupted
 one (a run folder with a checkpoint but not marked finished) continues with ``resume=True``; an
