@@ -490,13 +490,6 @@ def test_real_env_same_checkpoint_same_trials_and_the_oracle_inserts(tmp_path, s
     ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="slip-detector miss: trial 0's first attempt (x -6.3 mm, theta 6.6 deg) is decided a "
-    "success, but the tilted cuboid only went 2.4 mm into the hole's edge (4 mm counts) and "
-    "touched in the last 0.17 s of the press, less than the detector's 0.2 s of persistent "
-    "evidence",
-)
 def test_real_env_every_oracle_success_is_a_true_insertion(sim_oracle):
     """The oracle knows the error, so each of its trials ends truly inserted, and each success
     the detector decides is one the simulator confirms."""

@@ -1,10 +1,9 @@
-"""The tracker against the simulator's true marker motion where a blocked cuboid's gel springs
-back by most of a marker spacing between two frames (hole env, 1.5 mm gap per side). With the
-elliptic friction cone, in seeds 300-419, 4 attempts step more than 18 px on a pad:
-seed 405 (24 and 20 px) and pad 1 of seed 397 (35 px; without the jump recovery off by 6 px)
-are followed; pad 0 of seed 397 (24 px) is recovered only in part (mean error 1.8 px, 5.4
-without the recovery), and pad 1 of seeds 390 (20 px) and 320 (38 px) lose the grid (10 and
-6 px): the xfails."""
+"""The tracker against the simulator's true marker motion on blocked cuboid attempts in the hole
+(1.5 mm gap per side), where the gel moves fastest between two frames. In seeds 300-419 no pad's
+markers step more than a sixth of a spacing (at most 5.3 px) between frames: the blocked object
+rests on the rim and the gel follows it smoothly. The attempts checked are those with the
+largest steps (seeds 391, 414, 320, 308). Jumps of most of a spacing, where the tracker's jump
+recovery works, are tested on synthetic drags (``cargo test -p marker_track --test jumps``)."""
 
 from __future__ import annotations
 
@@ -60,45 +59,12 @@ def _tracked_vs_truth(env: InsertionEnv, seed: int, config: TrackerConfig | None
     return out
 
 
-@pytest.mark.parametrize(
-    "seed,pad",
-    [
-        (405, 0),
-        (405, 1),
-        (397, 1),
-        pytest.param(
-            397,
-            0,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="a 24 px step (0.7 spacing) in one frame: the recovery brings the mean "
-                "error from 5.4 to 1.8 px, not under 1",
-            ),
-        ),
-        pytest.param(
-            390,
-            1,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="a 20 px step: the least-motion lattice choice is off by a spacing (mean "
-                "error 10 px); 3 of the 4 attempts of 120 with such a step lose a pad's grid",
-            ),
-        ),
-    ],
-)
-def test_tracked_displacement_follows_the_springing_gel(
-    env: InsertionEnv, seed: int, pad: int
-) -> None:
+@pytest.mark.parametrize("seed,pad", [(391, 1), (414, 0), (320, 0), (308, 1)])
+def test_tracked_displacement_follows_the_gel(env: InsertionEnv, seed: int, pad: int) -> None:
     err, tracked, in_view, step = _tracked_vs_truth(env, seed)[pad]
-    assert step > 18.0, (seed, pad, step)  # the case: a jump of most of a spacing
+    assert step > 3.0, (seed, pad, step)  # the case: the fastest gel motion of the seeds
     frac = tracked[in_view].mean()
     mean = err[tracked].mean()
     print(f"seed {seed} pad {pad}: in-view tracked {frac:.3f}, mean error {mean:.3f} px")
     assert frac > 0.95, (seed, pad, frac)
     assert mean < 1.0, (seed, pad, mean)
-
-
-def test_without_recovery_the_cuboid_loses_the_grid(env: InsertionEnv) -> None:
-    """The same attempt with the recovery off: the case above is the recovery's doing."""
-    err, tracked, _, _ = _tracked_vs_truth(env, 397, TrackerConfig(recover_jumps=False))[1]
-    assert err[tracked].mean() > 5.0

@@ -144,17 +144,18 @@ def apply_sets(cfg: Any, items: list[str], flag: str = "--set") -> Any:
 def physics(items: list[str], flag: str = "--physics") -> Any:
     """``GraspPhysics`` with the ``KEY=VALUE`` of ``items`` replacing its defaults, or None
     when there are none (the defaults stand). Every number must be finite and above 0, the
-    timestep at most ``MAX_TIMESTEP``; ``cone`` is ``elliptic`` or ``pyramidal``."""
+    timestep at most ``MAX_TIMESTEP``; a text field one of its ``PHYSICS_CHOICES``."""
     if not items:
         return None
-    from tactinsert.sim.scenes import GraspPhysics
+    from tactinsert.sim.scenes import PHYSICS_CHOICES, GraspPhysics
 
     ph = apply_sets(GraspPhysics(), items, flag)
     for f in dataclasses.fields(ph):
         v = getattr(ph, f.name)
-        if f.name == "cone":
-            if v not in ("elliptic", "pyramidal"):
-                raise UsageError(f"{flag} cone: expected elliptic or pyramidal, got {v!r}")
+        if f.name in PHYSICS_CHOICES:
+            if v not in PHYSICS_CHOICES[f.name]:
+                allowed = " or ".join(PHYSICS_CHOICES[f.name])
+                raise UsageError(f"{flag} {f.name}: expected {allowed}, got {v!r}")
         elif not v > 0:
             raise UsageError(f"{flag} {f.name}: expected a number > 0, got {v!r}")
     if ph.timestep > MAX_TIMESTEP:

@@ -74,6 +74,13 @@ MESH_SEGMENTS = (
 )
 
 
+# The text-valued fields of GraspPhysics and the values each takes.
+PHYSICS_CHOICES: dict[str, tuple[str, ...]] = {
+    "cone": ("elliptic", "pyramidal"),
+    "contacts": ("rigid", "default"),
+}
+
+
 @dataclass(frozen=True)
 class GraspPhysics:
     """Compliance of the grasp (the two gels in parallel) and the simulation settings.
@@ -82,10 +89,9 @@ class GraspPhysics:
     shear and 4-6 degrees of in-plane rotation: "a few mm and a few degrees".
     """
 
-    # s: an F/T sample every 4 steps (240 Hz), a frame every 16 (60 fps). At 1/240 s a blocked
-    # cuboid resting on the hole's rounded corner bounced (contacts lost and regained between
-    # steps; the gel shear went up and down by 0.5-2 mm in 40 % of the attempts, 9 % at 1/960,
-    # 5 % at 1/1920: docs/results.md)
+    # s: an F/T sample every 4 steps (240 Hz), a frame every 16 (60 fps). A blocked cuboid on
+    # the hole's corner does not bounce at 1/960 s; at 1/240 s one attempt of 20 does
+    # (docs/results.md, "Environment and probe")
     timestep: float = 1.0 / 960.0
     k_shear: float = 3000.0  # N/m, in-plane (hand x and z) translation of the object
     k_normal: float = 8000.0  # N/m, along the fingers' closing axis (hand y)
@@ -117,13 +123,17 @@ class GraspPhysics:
     # "default" is MuJoCo's 0.02 s.
     contacts: str = "rigid"
 
+    def __post_init__(self) -> None:
+        for name, allowed in PHYSICS_CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"expected {' or '.join(allowed)}, got {getattr(self, name)!r} for "
+                    f"GraspPhysics.{name}"
+                )
+
     def contact_timeconst(self) -> float:
         """The contact constraints' time constant (s): see ``contacts``."""
-        if self.contacts == "rigid":
-            return 4.0 * self.timestep
-        if self.contacts == "default":
-            return 0.02
-        raise ValueError(f"physics.contacts: expected 'rigid' or 'default', got {self.contacts!r}")
+        return 4.0 * self.timestep if self.contacts == "rigid" else 0.02
 
 
 @dataclass(frozen=True)
