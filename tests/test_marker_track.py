@@ -18,9 +18,10 @@ from tactinsert.tactile.tracking import (
 )
 
 # By-eye count of ref.jpg (GelSlim 3.0, 427x320): 14 rows x 18 columns of whole double-dot
-# markers = 252, plus a column cut by the left border and a few cut by the bottom border,
-# which a tracker must not use (their centroids are biased).
+# markers = 252, plus a column of 14 cut by the left border (about one dot of each pair in
+# view) and slivers of 5 cut by the bottom border (less than half a dot in view).
 BY_EYE_WHOLE_MARKERS = 252
+BY_EYE_LEFT_CUT = 14
 
 
 def _rgb(path: Path) -> np.ndarray:
@@ -85,7 +86,12 @@ def test_rotation_and_translation_recovered(tracker: MarkerTracker, lattice: np.
     ox, oy = 8.0 - 1.5, 4.0 - 1.5  # extent crossing the border by more than 1.5 px
     out = (t[..., 0] < ox) | (t[..., 0] > 639 - ox) | (t[..., 1] < oy) | (t[..., 1] > 479 - oy)
     assert out.any() and tracked[inside].all()
-    assert (~tracked[out]).all()
+    # Markers cut by the border are never reported whole; those tracked while cut (at least
+    # half of a dot in view) lie within 0.3 px of their true centres.
+    whole = tracked & ~res.truncated
+    assert (~whole[out]).all()
+    cut = tracked & res.truncated
+    assert cut.any() and err[cut].max() <= 0.3, err[cut].max()
     assert err[inside].mean() <= 0.1 and err[inside].max() <= 0.5, (err.mean(), err.max())
     assert res.rotation_deg[-1] == pytest.approx(3.0, abs=0.05)
     expected = (t[-1] - lattice[idx])[tracked[-1]].mean(0)  # over the markers still tracked
@@ -177,15 +183,22 @@ def test_real_reference_count_and_double_dots(real_data_dir: Path):
     ref = _rgb(real_data_dir / "gelslim3" / "ref.jpg")
     tr = MarkerTracker.from_reference(ref)
     m = tr.reference
-    assert abs(len(m) - BY_EYE_WHOLE_MARKERS) <= 0.05 * BY_EYE_WHOLE_MARKERS, len(m)
+    whole = ~m.cut
+    assert abs(whole.sum() - BY_EYE_WHOLE_MARKERS) <= 0.05 * BY_EYE_WHOLE_MARKERS, whole.sum()
+    # Cut markers: only at the border, at most the by-eye column cut by the left border.
+    hx, hy = m.half_size
+    x, y = m.positions[m.cut].T
+    assert m.cut.sum() <= BY_EYE_LEFT_CUT
+    assert ((x < hx) | (y < hy) | (x > 426 - hx) | (y > 319 - hy)).all()
     # Double dots merged: no two markers closer than 0.6 spacing (the dots of a pair are
     # about 5 px apart, the lattice about 22 px).
     d = np.linalg.norm(m.positions[:, None] - m.positions[None], axis=-1)
     np.fill_diagonal(d, np.inf)
     assert d.min() > 0.6 * m.spacing, d.min()
     assert 19.0 < m.spacing < 24.0
-    # The grid: 14 rows x 18 columns, every marker placed.
-    assert (m.row >= 0).all() and m.row.max() + 1 == 14 and m.col.max() + 1 == 18
+    # The grid: 14 rows x 18 columns of whole markers, every marker placed.
+    r, c = m.row[whole], m.col[whole]
+    assert (m.row >= 0).all() and r.max() - r.min() + 1 == 14 and c.max() - c.min() + 1 == 18
     # Each marker spans both dots of its pair: about twice as wide as tall.
     hx, hy = m.half_size
     assert hx > 1.4 * hy, m.half_size

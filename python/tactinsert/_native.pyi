@@ -41,6 +41,15 @@ class MarkerTrackerCore:
     def cols(self) -> _np.ndarray:
         """(M,) int32 grid column, -1 where unknown."""
     @property
+    def cut(self) -> _np.ndarray:
+        """(M,) bool: the frame's border cuts the reference marker (centre fitted)."""
+    @property
+    def grid_estimate(self) -> dict[str, _Any]:
+        """The reference's grid: image_size (W, H), n_markers, n_cut, rows, cols,
+        placed_fraction, spacing, column_step, row_step, angle_deg, axes_angle_deg,
+        double_dots, dot_gap, dot_radius, marker_half_size (hx, hy), radial_k1,
+        distortion_px, fit_rms_projective, fit_rms (NaN where too few markers)."""
+    @property
     def spacing(self) -> float: ...
     @property
     def half_size(self) -> tuple[float, float]: ...
@@ -57,7 +66,7 @@ class MarkerTrackerCore:
     def window(self) -> tuple[int, int]:
         """Half sizes (x, y) of the search window, pixels."""
     def track(self, frames: _np.ndarray) -> dict[str, _np.ndarray]:
-        """Tracks (F, H, W, 3) or (F, H, W) uint8; keys: positions, tracked, displacement,
+        """Tracks (F, H, W, 3) or (F, H, W) uint8; keys: positions, tracked, truncated, displacement,
         flow, contact, slip, deviating, residual, stick, rotation_deg, mean_shift, divergence.
         A single frame (H, W, 3) is a ValueError: ``frame[None]`` is a sequence of one."""
     def track_chunk(self, frames: _np.ndarray, state: TrackStateCore) -> dict[str, _np.ndarray]:

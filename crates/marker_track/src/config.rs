@@ -56,6 +56,10 @@ pub struct TrackerConfig {
     /// many markers the one with the least motion is kept (see `Tracker::recover_jump`).
     /// Default true.
     pub recover_jumps: bool,
+    /// Track markers the frame's border cuts while at least half of one of their dots is in
+    /// view, their centres fitted to the visible part with the dot shape of the reference's
+    /// whole markers; false keeps only markers wholly in view. Default true.
+    pub edge_markers: bool,
 }
 
 impl Default for TrackerConfig {
@@ -79,6 +83,7 @@ impl Default for TrackerConfig {
             slip_count: 6,
             slip_since_first: true,
             recover_jumps: true,
+            edge_markers: true,
         }
     }
 }

@@ -12,6 +12,9 @@
 //!    previous position plus the median motion of its grid neighbours, the GelSight
 //!    neighbour-consistency idea), refined by a background-normalised dark-weighted centroid, and
 //!    flagged lost when it leaves the view, loses its dark mass, or disagrees with its neighbours.
+//!    Markers the frame's border cuts keep being tracked while half a dot is in view, their
+//!    centres fitted to the visible part with the dot shape of the reference ([`detect::edge`]);
+//!    [`Tracker::grid_estimate`] reports what the reference says about the grid ([`grid_estimate`]).
 //! 4. [`flow`] resamples displacements on a regular grid and computes per-frame summaries
 //!    (mean shift, rotation from a 2D Kabsch fit, divergence from an affine fit).
 //! 5. [`slip`] decides contact and slip after Dong et al. (2019): rigid fit of the moving
@@ -28,6 +31,7 @@ pub mod error;
 pub mod flow;
 pub mod frame;
 pub mod grid;
+pub mod grid_estimate;
 pub mod knn;
 pub mod rigid;
 pub mod slip;
@@ -36,9 +40,10 @@ pub mod track;
 
 pub use batch::track_acquisition;
 pub use config::TrackerConfig;
-pub use detect::{detect, Blob, Detection};
+pub use detect::{detect, Blob, Detection, DotModel};
 pub use error::TrackError;
 pub use frame::Frame;
+pub use grid_estimate::GridEstimate;
 pub use track::{MarkerSet, TrackOutput, TrackState, Tracker};
 
 /// Version of this crate.

@@ -10,6 +10,7 @@ fn bits(o: &TrackOutput) -> Vec<Vec<u64>> {
     vec![
         f(&o.positions),
         b(&o.tracked),
+        b(&o.truncated),
         f(&o.displacement),
         f(&o.flow),
         b(&o.contact),
@@ -34,6 +35,7 @@ fn concat(parts: &[TrackOutput]) -> TrackOutput {
         o.n_frames += p.n_frames;
         o.positions.extend(&p.positions);
         o.tracked.extend(&p.tracked);
+        o.truncated.extend(&p.truncated);
         o.displacement.extend(&p.displacement);
         o.flow.extend(&p.flow);
         o.contact.extend(&p.contact);
@@ -82,7 +84,12 @@ fn chunks_match_one_call() {
         let tracker = Tracker::from_reference(&f, tc).unwrap();
         let whole = tracker.track(&seq, n, 3, false).unwrap();
         assert!(whole.slip.iter().any(|&s| s), "the scene slips");
-        assert!(whole.tracked.iter().any(|&t| !t), "markers leave the view");
+        // Markers reach the border: some are cut by it (their centres fitted) or lost.
+        let whole_in_view = |k: usize| whole.tracked[k] && !whole.truncated[k];
+        assert!(
+            (0..whole.tracked.len()).any(|k| !whole_in_view(k)),
+            "markers leave the view"
+        );
         let fsize = cfg.width * cfg.height * 3;
         for chunk in [1usize, 3, 7, n] {
             let mut state = tracker.new_state();

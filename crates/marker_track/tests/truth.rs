@@ -14,7 +14,8 @@ struct Errors {
 }
 
 /// Renders `seq` (true positions per frame), tracks it, and compares tracked markers whose true
-/// position lies fully inside the image with the truth.
+/// position lies fully inside the image with the truth; the flags say, per marker and frame,
+/// whether "tracked wholly in view" agrees with the truth.
 fn run(cfg: &SynthConfig, seq: &[Vec<[f32; 2]>]) -> (Errors, Vec<bool>) {
     let truth0 = cfg.lattice();
     let reference = cfg.frame(&truth0);
@@ -31,7 +32,10 @@ fn run(cfg: &SynthConfig, seq: &[Vec<[f32; 2]>]) -> (Errors, Vec<bool>) {
             let t = pos[idx[i]];
             let inside = in_view(cfg, t);
             let tracked = out.tracked[k * m + i];
-            inside_tracked.push(tracked == inside);
+            // Tracked and wholly in view (markers the border cuts are tracked too, flagged
+            // truncated; tests/edges.rs checks them).
+            let whole = tracked && !out.truncated[k * m + i];
+            inside_tracked.push(whole == inside);
             if !inside {
                 // A marker out of view must be flagged, never reported at a wrong place.
                 continue;

@@ -1,5 +1,7 @@
 //! Bindings of `marker_track`: conversion and validation only.
 
+mod grid;
+
 use marker_track::synth::SynthConfig;
 use marker_track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
 use numpy::{
@@ -120,6 +122,7 @@ const CONFIG_KEYS: &[&str] = &[
     "slip_count",
     "slip_since_first",
     "recover_jumps",
+    "edge_markers",
 ];
 
 /// Builds a `TrackerConfig` from a dict of its fields (missing keys keep their defaults).
@@ -194,6 +197,10 @@ fn tracker_config(config: Option<validate::Arg<Bound<'_, PyDict>>>) -> PyResult<
                 let Ok(b) = v.extract::<validate::Arg<bool>>();
                 c.recover_jumps = b.get("config.recover_jumps", "True or False")?
             }
+            "edge_markers" => {
+                let Ok(b) = v.extract::<validate::Arg<bool>>();
+                c.edge_markers = b.get("config.edge_markers", "True or False")?
+            }
             _ => {
                 return Err(PyValueError::new_err(format!(
                     "config: unknown key {key:?}; valid keys: {}",
@@ -221,6 +228,7 @@ pub(crate) fn output_dict<'py>(py: Python<'py>, o: TrackOutput) -> PyResult<Boun
     let d = PyDict::new(py);
     d.set_item("positions", arr(py, o.positions, &[f, m, 2])?)?;
     d.set_item("tracked", arr(py, o.tracked, &[f, m])?)?;
+    d.set_item("truncated", arr(py, o.truncated, &[f, m])?)?;
     d.set_item("displacement", arr(py, o.displacement, &[f, m, 2])?)?;
     d.set_item("flow", arr(py, o.flow, &[f, gh, gw, 2])?)?;
     d.set_item("contact", arr(py, o.contact, &[f])?)?;
@@ -295,9 +303,9 @@ const MAX_OUTPUT_VALUES: usize = 1 << 30;
 /// [`MAX_OUTPUT_VALUES`].
 pub(crate) fn output_size_ok(name: &str, n: usize, sensors: usize, t: &Tracker) -> PyResult<()> {
     let (gh, gw) = t.config().flow_grid;
-    // positions, displacement (2 each), tracked, residual, stick per marker; the flow grid;
+    // positions, displacement (2 each), tracked, truncated, residual, stick per marker; the flow grid;
     // 8 per-frame statistics.
-    let per_frame = 7 * t.n_markers() + 2 * gh * gw + 8;
+    let per_frame = 8 * t.n_markers() + 2 * gh * gw + 8;
     let total = n
         .checked_mul(sensors)
         .and_then(|x| x.checked_mul(per_frame));
@@ -351,6 +359,16 @@ impl PyTracker {
     #[getter]
     fn cols<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<i32>> {
         self.inner.reference().cols.clone().into_pyarray(py)
+    }
+    /// Whether each reference marker is cut by the frame's border (M,) bool.
+    #[getter]
+    fn cut<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<bool>> {
+        self.inner.reference().cut.clone().into_pyarray(py)
+    }
+    /// What the reference frame says about the grid: a dict of `GridEstimate`'s fields.
+    #[getter]
+    fn grid_estimate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        grid::estimate_dict(py, &self.inner.grid_estimate())
     }
     #[getter]
     fn spacing(&self) -> f32 {

@@ -68,6 +68,10 @@ class TrackerConfig:
     frame's motion exceeds 0.15 spacing or a quarter of the markers are lost, the frame is also
     tracked from the grid's best translation, the lattice vectors around it and the reference
     grid, and of the solutions that track about as many markers the least-motion one is kept."""
+    edge_markers: bool = True
+    """Track markers the frame's border cuts while at least half of one of their dots is in
+    view, each centre fitted to the visible part with the dot shape of the reference's whole
+    markers (``TrackResult.truncated`` flags them); False keeps only markers wholly in view."""
 
     def to_native(self) -> dict[str, Any]:
         """The fields as the dict ``_native`` expects."""
@@ -77,13 +81,15 @@ class TrackerConfig:
 @dataclass(frozen=True)
 class MarkerSet:
     """Markers of a reference frame: positions (M, 2) float32 px, grid row and col (M,) int32
-    (-1 where the grid walk could not place a marker)."""
+    (-1 where the grid walk could not place a marker), and ``cut`` (M,) bool: the frame's
+    border cuts the marker (its centre is fitted to the visible part)."""
 
     positions: np.ndarray
     row: np.ndarray
     col: np.ndarray
     spacing: float
     half_size: tuple[float, float]
+    cut: np.ndarray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
@@ -93,8 +99,12 @@ class MarkerSet:
 class TrackResult:
     """Everything tracked in one sequence of F frames of M markers.
 
-    ``positions`` (F, M, 2) float32 px (lost markers hold their predicted position),
-    ``tracked`` (F, M) bool, ``displacement`` (F, M, 2) float32 (from the reference),
+    ``positions`` (F, M, 2) float32 px (lost markers hold their predicted position, which
+    follows their tracked neighbours' motion), ``tracked`` (F, M) bool (found: wholly in view,
+    or cut by the frame's border with at least half of one of its dots in view),
+    ``truncated`` (F, M) bool (tracked and cut by the border: the centre is fitted to the
+    visible part of the marker's known shape; ``tracked & ~truncated`` are the markers wholly
+    in view), ``displacement`` (F, M, 2) float32 (from the reference),
     ``flow`` (F, gh, gw, 2) float32 px on a regular grid of cell centres over the image,
     ``contact`` (F,) bool, ``slip`` (F,) bool, ``deviating`` (F,) int64 (markers off the rigid
     fit), ``rotation_deg`` (F,) (2D Kabsch fit; positive turns +x toward +y, clockwise on
@@ -105,6 +115,7 @@ class TrackResult:
 
     positions: np.ndarray
     tracked: np.ndarray
+    truncated: np.ndarray
     displacement: np.ndarray
     flow: np.ndarray
     contact: np.ndarray
@@ -122,6 +133,88 @@ class TrackResult:
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
+
+
+@dataclass(frozen=True)
+class GridEstimate:
+    """What a reference frame says about its sensor's marker grid, measured on that frame
+    alone (no setting tells the tracker a sensor's scale): ``to_dict()`` gives it for JSON.
+
+    Lengths in pixels, angles in degrees. The lens distortion comes from a fit of the markers'
+    grid indices to their positions: a projective map of the grid (the sensor's perspective),
+    then a radial term about the image centre, ``p = c + q (1 + radial_k1 |q|^2 / R^2)`` with
+    ``R`` the half diagonal; ``radial_k1 < 0`` is barrel distortion and ``distortion_px``
+    (``radial_k1 * R``) the displacement it gives at the image's corner.
+    """
+
+    image_size: tuple[int, int]
+    """(width, height) of the reference frame."""
+    n_markers: int
+    """Markers of the reference, whole and cut by the border."""
+    n_cut: int
+    """Markers the frame's border cuts."""
+    rows: int
+    """Grid rows spanned by the markers placed on the grid."""
+    cols: int
+    """Grid columns spanned."""
+    placed_fraction: float
+    """Fraction of the markers the grid walk placed."""
+    spacing: float
+    """Median nearest-neighbour distance."""
+    column_step: float
+    """Median step along a grid row (to the next column)."""
+    row_step: float
+    """Median step along a grid column (to the next row)."""
+    angle_deg: float
+    """Direction of the grid's rows from the image's x axis (positive turns +x toward +y)."""
+    axes_angle_deg: float
+    """Angle between the row and column directions (90 for a square grid)."""
+    double_dots: bool
+    """Each marker is two dots side by side (GelSlim 3.0)."""
+    dot_gap: float
+    """Distance between the two dots of a marker (0 for single dots)."""
+    dot_radius: float
+    """Radius of one dot at the ink threshold."""
+    marker_half_size: tuple[float, float]
+    """Half extent (x, y) of a marker's ink."""
+    radial_k1: float
+    """Radial distortion coefficient at the half diagonal (negative: barrel)."""
+    distortion_px: float
+    """Radial displacement at the image's corner, ``radial_k1 * R``."""
+    fit_rms_projective: float
+    """RMS residual of the grid fit with the projective map only (NaN: too few markers)."""
+    fit_rms: float
+    """RMS residual with the radial term too."""
+
+    @classmethod
+    def _from_native(cls, d: dict[str, Any]) -> GridEstimate:
+        return cls(
+            **{
+                f.name: tuple(d[f.name]) if isinstance(d[f.name], tuple) else d[f.name]
+                for f in dataclasses.fields(cls)
+            }
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as JSON-ready values (tuples as lists, NaN as None)."""
+        out: dict[str, Any] = {}
+        for k, v in dataclasses.asdict(self).items():
+            if isinstance(v, tuple):
+                v = list(v)
+            elif isinstance(v, float) and not np.isfinite(v):
+                v = None
+            out[k] = v
+        return out
+
+    def summary(self) -> str:
+        """One line for a person: dots, grid, spacing, orientation, distortion."""
+        dots = f"double dots {self.dot_gap:.1f} px apart" if self.double_dots else "single dots"
+        return (
+            f"{self.n_markers} markers ({self.n_cut} cut by the border), {self.rows} x "
+            f"{self.cols} grid, spacing {self.spacing:.1f} px, {dots} of radius "
+            f"{self.dot_radius:.1f} px, rows at {self.angle_deg:.1f} deg, lens distortion "
+            f"{self.distortion_px:+.1f} px at the corner (k1 {self.radial_k1:+.3f})"
+        )
 
 
 def _frames_array(frames: Any, name: str, ndim: tuple[int, ...]) -> Any:
@@ -163,7 +256,14 @@ class MarkerTracker:
             col=np.asarray(c.cols),
             spacing=float(c.spacing),
             half_size=tuple(c.half_size),
+            cut=np.asarray(c.cut),
         )
+
+    @property
+    def grid_estimate(self) -> GridEstimate:
+        """What the reference frame says about the sensor's grid (dot size, spacing,
+        orientation, lens distortion)."""
+        return GridEstimate._from_native(self._core.grid_estimate)
 
     @property
     def core(self) -> Any:
@@ -210,6 +310,12 @@ class TrackStream:
         """Tracks the next frames (F, H, W, 3) or (F, H, W) uint8 of the sequence."""
         frames = _frames_array(frames, "frames", (3, 4))
         return TrackResult._from_native(self.tracker._core.track_chunk(frames, self._state))
+
+
+def estimate_grid(reference: np.ndarray, config: TrackerConfig | None = None) -> GridEstimate:
+    """The grid estimate of a reference (no-contact) frame ((H, W, 3) or (H, W) uint8):
+    ``MarkerTracker.from_reference(reference, config).grid_estimate``."""
+    return MarkerTracker.from_reference(reference, config).grid_estimate
 
 
 def track_acquisition(frames: np.ndarray, trackers: Sequence[MarkerTracker]) -> list[TrackResult]:

@@ -13,8 +13,11 @@ pub struct TrackOutput {
     pub flow_grid: (usize, usize),
     /// `(F, M, 2)` positions, pixels; lost markers hold their predicted position.
     pub positions: Vec<f32>,
-    /// `(F, M)` whether each marker was found.
+    /// `(F, M)` whether each marker was found: wholly in view, or cut by the frame's border
+    /// with at least half of one of its dots in view.
     pub tracked: Vec<bool>,
+    /// `(F, M)` tracked markers the frame's border cuts (centre fitted to the visible part).
+    pub truncated: Vec<bool>,
     /// `(F, M, 2)` positions minus reference positions.
     pub displacement: Vec<f32>,
     /// `(F, rows, cols, 2)` dense flow, pixels.
@@ -56,6 +59,7 @@ impl Tracker {
             out.displacement[2 * i] = disp[i][0];
             out.displacement[2 * i + 1] = disp[i][1];
             out.tracked[i] = tracked[i];
+            out.truncated[i] = tracked[i] && !self.inside(pos[i]);
         }
         let s = summarize(refp, pos, tracked);
         self.interp.resample(&disp, tracked, s.mean_shift, out.flow);
@@ -126,6 +130,7 @@ impl Tracker {
             flow_grid: (gh, gw),
             positions: vec![0.0; n_frames * m * 2],
             tracked: vec![false; n_frames * m],
+            truncated: vec![false; n_frames * m],
             displacement: vec![0.0; n_frames * m * 2],
             flow: vec![0.0; n_frames * gh * gw * 2],
             contact: vec![false; n_frames],
@@ -140,7 +145,7 @@ impl Tracker {
         let outs: Vec<FrameOut<'_>> = o
             .positions
             .chunks_mut(2 * m)
-            .zip(o.tracked.chunks_mut(m))
+            .zip(o.tracked.chunks_mut(m).zip(o.truncated.chunks_mut(m)))
             .zip(o.displacement.chunks_mut(2 * m))
             .zip(o.flow.chunks_mut(2 * gh * gw))
             .zip(o.contact.iter_mut())
@@ -152,9 +157,10 @@ impl Tracker {
             .zip(o.mean_shift.chunks_mut(2))
             .zip(o.divergence.iter_mut())
             .map(
-                |(((((((((((p, t), d), f), c), s), dv), r), st), rot), ms), div)| FrameOut {
+                |(((((((((((p, (t, tc)), d), f), c), s), dv), r), st), rot), ms), div)| FrameOut {
                     positions: p,
                     tracked: t,
+                    truncated: tc,
                     displacement: d,
                     flow: f,
                     contact: c,
@@ -188,6 +194,7 @@ impl Tracker {
 struct FrameOut<'a> {
     positions: &'a mut [f32],
     tracked: &'a mut [bool],
+    truncated: &'a mut [bool],
     displacement: &'a mut [f32],
     flow: &'a mut [f32],
     contact: &'a mut bool,

@@ -7,6 +7,7 @@
 
 mod analysis;
 mod darkest;
+mod edge;
 mod recovery;
 mod search;
 mod sequence;
@@ -16,11 +17,12 @@ pub use analysis::TrackOutput;
 pub use sequence::TrackState;
 
 use crate::config::TrackerConfig;
-use crate::detect::{detect, Detection};
+use crate::detect::{detect, Detection, DotModel};
 use crate::error::TrackError;
 use crate::flow::FlowInterp;
 use crate::frame::Frame;
 use crate::grid;
+use crate::grid_estimate::{self, GridEstimate};
 
 /// Markers of the reference (no-contact) frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +39,11 @@ pub struct MarkerSet {
     pub half_size: (f32, f32),
     /// Number of dot pairs merged into single markers at detection.
     pub merged_pairs: usize,
+    /// Markers the frame's border cuts (their centres fitted to the visible part); they
+    /// follow the whole ones in `positions`.
+    pub cut: Vec<bool>,
+    /// The shape of a marker's dots, measured on the whole markers.
+    pub dots: DotModel,
 }
 
 /// Tracks the markers of one reference frame through sequences of frames of the same size.
@@ -57,6 +64,8 @@ pub struct Tracker {
     hy: i32,
     /// Markers are double dots side by side: each dot weighs equally in the centre.
     pairs: bool,
+    /// The shape of one marker, for the centres of markers cut by the border.
+    dots: DotModel,
     /// Processing order: breadth-first from the central marker over the neighbour graph.
     order: Vec<u32>,
     nbr_start: Vec<u32>,
@@ -123,6 +132,12 @@ impl Tracker {
                 spacing,
                 half_size: det.half_size,
                 merged_pairs: det.merged_pairs,
+                cut: vec![],
+                dots: DotModel {
+                    radius: ry,
+                    offset: [0.0, 0.0],
+                    pairs: false,
+                },
             },
             thr: vec![],
             ref_mass: vec![],
@@ -130,6 +145,11 @@ impl Tracker {
             hy,
             pairs: cfg.double_dots != Some(false)
                 && (det.merged_pairs * 3 >= inner.len() || rx >= 1.6 * ry),
+            dots: DotModel {
+                radius: ry,
+                offset: [0.0, 0.0],
+                pairs: false,
+            },
             order: vec![],
             nbr_start: vec![],
             nbr: vec![],
@@ -169,6 +189,43 @@ impl Tracker {
                 positions.len()
             )));
         }
+        t.dots = t.measure_dots(frame, &positions, &t.thr, t.pairs);
+        t.reference.dots = t.dots;
+        let mut cut = vec![false; positions.len()];
+        if cfg.edge_markers {
+            // Markers the border cuts: every detection near the border that no whole marker
+            // took, its centre fitted to its visible part.
+            for b in &det.markers {
+                let p0 = [b.x, b.y];
+                if !t.near_border(p0) {
+                    continue;
+                }
+                let g = bg.gradient(b.x, b.y, (hx as f32).max(2.0));
+                let thr = Plane {
+                    base: (256.0 * keep * bg.at(b.x, b.y)).round() as i32,
+                    gx: (256.0 * keep * g[0]).round() as i32,
+                    gy: (256.0 * keep * g[1]).round() as i32,
+                    x: b.x,
+                    y: b.y,
+                };
+                let start = t.locate(frame, p0, thr).map_or(p0, |w| [w.x, w.y]);
+                let Some(c) = t.fit_cut(frame, start, &thr) else {
+                    continue;
+                };
+                let twin = positions.iter().any(|q: &[f32; 2]| {
+                    (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) < (0.5 * spacing).powi(2)
+                });
+                if twin {
+                    continue;
+                }
+                let mass = t.centroid(frame, c, hx, hy, thr).mass;
+                positions.push(c);
+                t.thr.push(thr);
+                t.ref_mass.push(mass.max(1.0));
+                cut.push(!t.inside(c));
+            }
+        }
+        t.reference.cut = cut;
         let nbrs = grid::neighbors(&positions, spacing);
         let (rows, cols) = grid::rows_cols(&positions, &nbrs, spacing);
         // Raster order over the grid (row by row, left to right): each marker's prediction can
@@ -242,6 +299,20 @@ impl Tracker {
     }
     pub fn n_markers(&self) -> usize {
         self.reference.positions.len()
+    }
+    /// What the reference frame says about the sensor's grid (computed at each call).
+    pub fn grid_estimate(&self) -> GridEstimate {
+        let r = &self.reference;
+        grid_estimate::estimate(
+            &r.positions,
+            &r.rows,
+            &r.cols,
+            &r.cut,
+            r.spacing,
+            r.half_size,
+            &r.dots,
+            (self.width, self.height),
+        )
     }
     /// Half sizes (x, y) of the search window, pixels.
     pub fn window(&self) -> (i32, i32) {

@@ -202,9 +202,20 @@ impl Tracker {
     fn find(&self, f: &Frame, i: usize, pred: [f32; 2], wide: bool) -> Option<[f32; 2]> {
         let min_mass = self.cfg.lost_mass_fraction * self.ref_mass[i];
         let ok = |w: &Window| w.mass >= min_mass && w.mass > 0.0 && self.inside([w.x, w.y]);
-        if let Some(w) = self.locate(f, pred, self.thr[i]) {
-            if ok(&w) {
+        let located = self.locate(f, pred, self.thr[i]);
+        if let Some(w) = &located {
+            if ok(w) {
                 return Some([w.x, w.y]);
+            }
+        }
+        // Not whole in view: where the marker reaches the border, its centre from the visible
+        // part (markers inside the frame never come here while they are found).
+        if self.cfg.edge_markers {
+            let start = located.as_ref().map_or(pred, |w| [w.x, w.y]);
+            if self.near_border(start) {
+                if let Some(c) = self.fit_cut(f, start, &self.thr[i]) {
+                    return Some(c);
+                }
             }
         }
         if wide && self.inside(pred) {
@@ -332,6 +343,45 @@ impl Tracker {
             }
             inc[i] = [cur[i][0] - prev[i][0], cur[i][1] - prev[i][1]];
         }
+        if self.cfg.edge_markers {
+            self.follow_neighbors(prev, cur, tracked, &mut inc);
+        }
         Ok(())
+    }
+
+    /// Lost markers (out of view, say) move with the median motion of all their tracked
+    /// neighbours, found before or after them in the frame, and then with that of the lost
+    /// ones moved so, ring by ring: a marker beyond the border rides along with the gel and
+    /// comes back where the gel brings it.
+    fn follow_neighbors(
+        &self,
+        prev: &[[f32; 2]],
+        cur: &mut [[f32; 2]],
+        tracked: &[bool],
+        inc: &mut [[f32; 2]],
+    ) {
+        if tracked.iter().all(|&t| t) {
+            return;
+        }
+        let mut moved = tracked.to_vec();
+        for _ in 0..3 {
+            let known = moved.clone();
+            let mut any = false;
+            for &i in &self.order {
+                let i = i as usize;
+                if known[i] {
+                    continue;
+                }
+                if let Some(mi) = self.neighbor_increment(i, inc, |j| known[j]) {
+                    cur[i] = [prev[i][0] + mi[0], prev[i][1] + mi[1]];
+                    inc[i] = mi;
+                    moved[i] = true;
+                    any = true;
+                }
+            }
+            if !any {
+                break;
+            }
+        }
     }
 }
