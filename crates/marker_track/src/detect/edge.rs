@@ -100,7 +100,7 @@ pub fn fit_centre(pts: &[[f32; 2]], m: &DotModel, start: [f32; 2]) -> Option<Edg
     // A wide band at first (the start may be a radius off), the inlier band after.
     let mut keep = r + band;
     let mut fit = None;
-    for it in 0..12 {
+    for it in 0..10 {
         let (mut jtj, mut jtr) = ([0f64; 3], [0f64; 2]);
         let (mut n, mut ss, mut per) = (0usize, 0f64, [0usize; 2]);
         let (d0, d1) = m.dots([c[0] as f32, c[1] as f32]);
@@ -152,7 +152,8 @@ pub fn fit_centre(pts: &[[f32; 2]], m: &DotModel, start: [f32; 2]) -> Option<Edg
         }
         if it >= 2 {
             keep = band;
-            if sx * sx + sy * sy < 1e-8 {
+            // Converged to a thousandth of a pixel.
+            if sx * sx + sy * sy < 1e-6 {
                 break;
             }
         }

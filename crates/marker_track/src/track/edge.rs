@@ -118,7 +118,7 @@ impl Tracker {
     /// dots, from `start` a dot's offset either way, as the visible dot may be either one). A
     /// fit counts when at least half of one dot is in the frame, each of its dots whose centre
     /// lies in the frame has ink there and boundary points on its circle, and the boundary
-    /// follows the circles closely; of those, the one with the most points wins.
+    /// follows the circles closely; the first fit that passes, in that order, is kept.
     pub(super) fn fit_cut(&self, f: &Frame, start: [f32; 2], thr: &Plane) -> Option<[f32; 2]> {
         let m = self.dots;
         let (ex, ey) = m.extent();
@@ -145,7 +145,6 @@ impl Tracker {
         };
         let reach = (ex + ox + FIT_MARGIN).powi(2) + (ey + oy + FIT_MARGIN).powi(2);
         let max_rms = 0.3 + 0.3 * m.radius;
-        let mut best: Option<(usize, f32, [f32; 2])> = None;
         for &s in starts {
             let Some(fit) = fit_centre(&bp, &m, s) else {
                 continue;
@@ -174,10 +173,10 @@ impl Tracker {
             if !(visible && supported) {
                 continue;
             }
-            if best.is_none_or(|b| fit.inliers > b.0 || (fit.inliers == b.0 && fit.rms < b.1)) {
-                best = Some((fit.inliers, fit.rms, c));
-            }
+            // A fit that passes is the marker: a wrong choice of the visible dot leaves a dot
+            // of the model in the frame without ink, which does not pass.
+            return Some(c);
         }
-        best.map(|b| b.2)
+        None
     }
 }
