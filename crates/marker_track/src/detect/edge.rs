@@ -150,12 +150,12 @@ pub fn fit_centre(pts: &[[f32; 2]], m: &DotModel, start: [f32; 2]) -> Option<Edg
         if !(c[0].is_finite() && c[1].is_finite()) {
             return None;
         }
+        // Converged to a thousandth of a pixel, on the inlier band.
+        if it >= 3 && sx * sx + sy * sy < 1e-6 {
+            break;
+        }
         if it >= 2 {
             keep = band;
-            // Converged to a thousandth of a pixel.
-            if sx * sx + sy * sy < 1e-6 {
-                break;
-            }
         }
     }
     fit

@@ -118,7 +118,8 @@ impl Tracker {
     /// dots, from `start` a dot's offset either way, as the visible dot may be either one). A
     /// fit counts when at least half of one dot is in the frame, each of its dots whose centre
     /// lies in the frame has ink there and boundary points on its circle, and the boundary
-    /// follows the circles closely; the first fit that passes, in that order, is kept.
+    /// follows the circles closely; of those, the one with the most points wins (the first
+    /// one where every dot of the model lies in the frame).
     pub(super) fn fit_cut(&self, f: &Frame, start: [f32; 2], thr: &Plane) -> Option<[f32; 2]> {
         let m = self.dots;
         let (ex, ey) = m.extent();
@@ -143,6 +144,7 @@ impl Tracker {
         } else {
             &[start]
         };
+        let mut best: Option<(usize, f32, [f32; 2])> = None;
         let reach = (ex + ox + FIT_MARGIN).powi(2) + (ey + oy + FIT_MARGIN).powi(2);
         let max_rms = 0.3 + 0.3 * m.radius;
         for &s in starts {
@@ -173,10 +175,15 @@ impl Tracker {
             if !(visible && supported) {
                 continue;
             }
-            // A fit that passes is the marker: a wrong choice of the visible dot leaves a dot
-            // of the model in the frame without ink, which does not pass.
-            return Some(c);
+            // Every dot of the model in the frame and supported: nothing to choose from.
+            let all_in = in_frame(d0, 0.0) && d1.is_none_or(|d| in_frame(d, 0.0));
+            if all_in && best.is_none() {
+                return Some(c);
+            }
+            if best.is_none_or(|b| fit.inliers > b.0 || (fit.inliers == b.0 && fit.rms < b.1)) {
+                best = Some((fit.inliers, fit.rms, c));
+            }
         }
-        None
+        best.map(|b| b.2)
     }
 }
