@@ -222,7 +222,16 @@ impl Tracker {
                 positions.push(c);
                 t.thr.push(thr);
                 t.ref_mass.push(mass.max(1.0));
-                cut.push(!t.inside(c));
+                // The reference position is where tracking the reference frame itself puts
+                // the marker (the fit depends a little on where it starts).
+                let i = positions.len() - 1;
+                for _ in 0..4 {
+                    match t.find(frame, i, positions[i], false) {
+                        Some(p) if p != positions[i] => positions[i] = p,
+                        _ => break,
+                    }
+                }
+                cut.push(!t.inside(positions[i]));
             }
         }
         t.reference.cut = cut;

@@ -199,7 +199,7 @@ impl Tracker {
     /// Finds marker `i` near `pred`: its position when found (inside the view, with enough
     /// dark mass).
     #[inline]
-    fn find(&self, f: &Frame, i: usize, pred: [f32; 2], wide: bool) -> Option<[f32; 2]> {
+    pub(super) fn find(&self, f: &Frame, i: usize, pred: [f32; 2], wide: bool) -> Option<[f32; 2]> {
         let min_mass = self.cfg.lost_mass_fraction * self.ref_mass[i];
         let ok = |w: &Window| w.mass >= min_mass && w.mass > 0.0 && self.inside([w.x, w.y]);
         let located = self.locate(f, pred, self.thr[i]);
