@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
@@ -119,6 +120,11 @@ def test_track_folder_of_real_frames(real_folder: Path, tmp_path: Path):
     assert slip[1][1] == "0"  # no contact in the reference
     assert all(r[1] == "1" for r in slip[2:])  # the ball presses are contact
     assert (out / "displacement.png").stat().st_size > 1000
+    # The grid the reference shows: every marker of frame 0, and 18 columns of whole markers
+    # plus a cut one across the 427 px frame, so a spacing near 427 / 19.5 = 21.9 px.
+    grid = json.loads((out / "grid_estimate.json").read_text())
+    assert grid["n_markers"] == n and grid["image_size"] == [427, 320]
+    assert abs(grid["spacing"] - 427 / 19.5) < 0.1 * 427 / 19.5, grid["spacing"]
     # The default annotated output: an MP4 that decodes to every frame, at the frames' size
     # rounded up to even (427 x 320 -> 428 x 320), its banner in the state's colour.
     assert not (out / "annotated").exists()

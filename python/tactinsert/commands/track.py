@@ -8,6 +8,8 @@ Writes into DIR:
   markers.csv       frame, marker, grid row and col, reference and current position, tracked
   slip.csv          frame, contact, slip, deviating markers, rotation (degrees)
   displacement.png  mean displacement, contact and slip over the frames
+  grid_estimate.json what the reference frame says about the sensor's grid: dot size, single
+                    or double dots, spacing, orientation, lens distortion (also printed)
   annotated.mp4     the recording with flow arrows and the contact/slip state (--annotated mp4,
                     the default); --annotated png writes annotated/frame_NNNNN.png instead,
                     both writes both, none neither (--no-images is short for none)
@@ -132,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     video or frames and the plot into the output folder; return 0."""
     from tqdm import tqdm
 
-    from tactinsert.atomic_io import atomic_open, check_writable
+    from tactinsert.atomic_io import atomic_open, check_writable, write_json
     from tactinsert.tactile import annotation, lighting
     from tactinsert.tactile.frames import to_bgr
     from tactinsert.tactile.track_csv import (
@@ -152,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
     shape = reference_frame.shape
     tracker = MarkerTracker.from_reference(reference_frame)
     ref = tracker.reference
+    grid = tracker.grid_estimate  # what the reference alone says about the sensor's grid
+    print(f"grid: {grid.summary()}")
     order = source.channel_order
     check = None
     if args.lighting == "normalize":
@@ -162,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     stream = tracker.stream()
     table = MarkerTable(ref)
     out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "grid_estimate.json", grid.to_dict())
     video = None
     if kind in ("mp4", "both"):
         fps = args.fps or source.frame_rate or DEFAULT_VIDEO_FPS
@@ -209,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     plot(out / "displacement.png", series)
     a = series.arrays()
-    wrote = ["markers.csv", "slip.csv", "displacement.png"]
+    wrote = ["markers.csv", "slip.csv", "displacement.png", "grid_estimate.json"]
     wrote += {
         "mp4": ["annotated.mp4"],
         "png": ["annotated/"],
