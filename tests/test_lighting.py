@@ -43,7 +43,9 @@ def test_exposure_change_is_normalised(gelslim3, g: float):
     once normalised: a no-contact copy of the reference stays without contact, and every
     marker lands within 0.25 px of where it is tracked at the reference's exposure (the
     gain's rounding to 8 bits moves edges by a fraction of a grey level; measured at most
-    0.19 px). Untouched, the same frames show spurious displacement."""
+    0.19 px). Untouched, the same frames show spurious displacement. The markers compared are
+    those wholly in view: the border's cut markers, fitted to half a dot, are measured in
+    docs/results.md ("Known limits")."""
     from tactinsert.tactile.tracking import MarkerTracker
 
     ref, frames = gelslim3
@@ -57,7 +59,8 @@ def test_exposure_change_is_normalised(gelslim3, g: float):
     assert not res.contact[0] and res.contact[1:].all()
     both = truth.tracked & res.tracked
     assert both.sum() >= 0.99 * truth.tracked.sum()
-    err = np.linalg.norm(res.positions - truth.positions, axis=-1)[both]
+    whole = both & ~truth.truncated & ~res.truncated
+    err = np.linalg.norm(res.positions - truth.positions, axis=-1)[whole]
     assert err.max() < 0.25, err.max()
     raw = tracker.track(shifted)
     raw_err = np.linalg.norm(raw.positions - truth.positions, axis=-1)[truth.tracked & raw.tracked]
@@ -107,7 +110,8 @@ def test_changed_vignetting_is_normalised(gelslim3, strength: float):
     the low-pass illumination: the presses track within 0.5 px of where they track without
     it, and the reference's copy stays without contact. Untouched, markers are lost or off by
     more than 2 px. The 0.5 px: normalising removes the contact's own shading too, which moves
-    markers by up to 0.43 px (measured on these frames)."""
+    markers by up to 0.43 px (measured on these frames). The markers compared are those wholly
+    in view, as above."""
     from tactinsert.tactile.tracking import MarkerTracker
 
     ref, frames = gelslim3
@@ -120,7 +124,8 @@ def test_changed_vignetting_is_normalised(gelslim3, strength: float):
     assert not res.contact[0] and res.contact[1:].all()
     both = truth.tracked & res.tracked
     assert both.sum() >= 0.99 * truth.tracked.sum()
-    err = np.linalg.norm(res.positions - truth.positions, axis=-1)[both]
+    whole = both & ~truth.truncated & ~res.truncated
+    err = np.linalg.norm(res.positions - truth.positions, axis=-1)[whole]
     assert err.max() < 0.5, err.max()
     raw = tracker.track(vignetted)
     raw_both = truth.tracked & raw.tracked

@@ -1,5 +1,8 @@
 //! Contact geometry between a convex object and the gel pad.
 //!
+//! Above 500 lines with its unit tests; the depth, mask and contact-frame code share their
+//! pad-frame conventions and stay together.
+//!
 //! Pad frame: origin at the centre of the undeformed gel surface, +z the gel's outward normal
 //! (toward the object), +x along image columns, +y along image rows. The object indents the gel
 //! where its surface lies below the gel surface. The depth map lives on a grid of cells of

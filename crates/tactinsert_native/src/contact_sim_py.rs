@@ -1,4 +1,7 @@
 //! Bindings of `contact_sim`: conversion and validation only.
+//!
+//! Above 500 lines: one function's argument checks stand beside its conversion, for every
+//! function of the crate's Python surface.
 
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};

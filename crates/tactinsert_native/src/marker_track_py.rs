@@ -1,4 +1,7 @@
 //! Bindings of `marker_track`: conversion and validation only.
+//!
+//! Above 500 lines: one function's argument checks stand beside its conversion, for every
+//! function of the crate's Python surface (the grid estimate's in `grid`).
 
 mod grid;
 

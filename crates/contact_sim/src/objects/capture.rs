@@ -1,6 +1,8 @@
 //! Geometric capture: does an object's footprint, moved by a pose error, lie inside a fixture's
 //! opening? Exact, from the catalogue's footprint description.
 //!
+//! Above 500 lines with its unit tests, which check it against hand geometry beside the code.
+//!
 //! A footprint is a convex core (a point, a convex polygon or an ellipse) grown by a radius
 //! (see [`super`]). The test takes the footprint shrunk (eroded) by `erode` (a chamfer, the
 //! rounding of the object's bottom edge) and the opening grown by `grow` (the rounding of the

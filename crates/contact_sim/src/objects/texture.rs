@@ -1,5 +1,7 @@
 //! Procedural surface textures: the relief the renderer imprints inside the contact, per point
 //! and per row of depth cells (scalar and AVX2 paths giving the same floats).
+//!
+//! Above 500 lines with its unit tests (the scalar and AVX2 paths compared beside the code).
 
 use super::{ObjectSpec, Texture};
 
