@@ -61,7 +61,7 @@ _REFERENCE: dict[str, SweepSpec] = {}
 
 
 def shared_reference(tmp_path_factory) -> SweepSpec:
-    """The serial reference of ``tiny_spec``, run once per test session (both Ray modules
+    """The serial reference of ``tiny_spec``, run once per pytest run (both Ray modules
     compare against it)."""
     if "tiny" not in _REFERENCE:
         spec = tiny_spec(Path("unused"))

@@ -205,7 +205,7 @@ class IlluminationCheck:
                 f"col {j} of a {BLOCKS} x {BLOCKS} division is {100 * change[i, j]:+.0f} % "
                 f"after matching the overall brightness, more than the "
                 f"{100 * MAX_BLOCK_CHANGE:.0f} % that normalising follows): lights moved or changed, or the reference "
-                "is from another session or sensor; use a reference from this recording "
+                "is from another set-up or sensor; use a reference from this recording "
                 "(--reference), or --lighting ignore"
             )
         return worst
