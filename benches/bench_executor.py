@@ -25,10 +25,6 @@ import dataclasses
 import json
 import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -134,48 +130,19 @@ def ideal(task_s: list[float], slots: int) -> float:
     return max(sum(task_s) / slots, max(task_s))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _ray_node(args: list[str]) -> subprocess.Popen:
-    ray = Path(sys.executable).parent / "ray"
-    return subprocess.Popen(
-        [str(ray), "start", "--block", "--disable-usage-stats", *args],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait(timeout=20)
-
-
 def scaling(root: Path, cfg, trials: int) -> dict:
     """The trainings and the evaluation on a cluster whose head has no CPU, with one and then
     two worker nodes of one CPU each (all on this machine)."""
     import ray
 
     from tactinsert.execution import RayExecutor
+    from tactinsert.execution.local_cluster import free_port, start_node, stop_node
 
-    port = _free_port()
+    port = free_port()
     address = f"127.0.0.1:{port}"
     temp = tempfile.mkdtemp(prefix="rb", dir="/tmp")
     nodes = [
-        _ray_node(
+        start_node(
             [
                 "--head",
                 "--node-ip-address=127.0.0.1",
@@ -190,7 +157,7 @@ def scaling(root: Path, cfg, trials: int) -> dict:
     try:
         for n in (1, 2):
             nodes.append(
-                _ray_node([f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1"])
+                start_node([f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1"])
             )
             t0 = time.monotonic()
             while True:
@@ -210,7 +177,7 @@ def scaling(root: Path, cfg, trials: int) -> dict:
             out[f"{n}_nodes"] = {k: r[k] for k in ("train_wall_s", "eval_wall_s")}
     finally:
         for p in reversed(nodes):
-            _stop(p)
+            stop_node(p)
         shutil.rmtree(temp, ignore_errors=True)
     return out
 

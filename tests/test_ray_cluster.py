@@ -24,49 +24,14 @@ from tactinsert.agents.baselines import RandomPolicy
 from tactinsert.evaluation import runner as ev
 from tactinsert.evaluation.protocol import EvalConfig
 from tactinsert.execution import RayExecutor
+from tactinsert.execution.local_cluster import free_port, start_node, stop_node
 from tactinsert.execution.sweep import TUNE_DIR, run_sweep, trial_key
 from tactinsert.execution.tasks import WORKER_FILE
 
 pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.usefixtures("one_torch_thread")]
 
 TESTS = Path(__file__).resolve().parent
-RAY = Path(sys.executable).parent / "ray"
 START_S = 90.0  # s: the most a node may take to start on the small shared machine
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _node(args: list[str], log: Path) -> subprocess.Popen:
-    """``ray start --block ARGS`` in its own process group (the fixture ends that group)."""
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    with log.open("w") as f:
-        return subprocess.Popen(
-            [str(RAY), "start", "--block", "--disable-usage-stats", *args],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            env=env,
-            start_new_session=True,
-        )
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """End a node: Ctrl-C to ``ray start --block`` (it ends the Ray processes it started), then
-    SIGKILL to its whole process group (the raylet's workers included)."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait(timeout=20)
 
 
 def _alive(pid: int) -> bool:
@@ -82,12 +47,12 @@ def cluster(tmp_path_factory):
     """The address of a two-node cluster of one CPU per node, for the module."""
     logs = tmp_path_factory.mktemp("ray_logs")
     temp = tempfile.mkdtemp(prefix="rt", dir="/tmp")  # short: Ray's socket paths are limited
-    port = _free_port()
+    port = free_port()
     address = f"127.0.0.1:{port}"
     nodes: list[subprocess.Popen] = []
     try:
         nodes.append(
-            _node(
+            start_node(
                 [
                     "--head",
                     "--node-ip-address=127.0.0.1",
@@ -101,7 +66,7 @@ def cluster(tmp_path_factory):
         )
         _wait_for(lambda: _connectable(port), "the head node", logs / "head.log")
         nodes.append(
-            _node(
+            start_node(
                 [f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1"],
                 logs / "worker.log",
             )
@@ -119,7 +84,7 @@ def cluster(tmp_path_factory):
         yield address
     finally:
         for proc in reversed(nodes):
-            _stop(proc)
+            stop_node(proc)
 
 
 def _connectable(port: int) -> bool:
